@@ -15,7 +15,9 @@ fn main() {
         match args[i].as_str() {
             "--k" => o.k = v.parse().expect("--k N"),
             "--gamma" => o.gamma = v.parse().expect("--gamma G"),
-            "--refine" => o.refine = match v.as_str() { "none" => Refine::None, "paper" => Refine::Paper, _ => Refine::Trajectory },
+            "--warp" => o.warp_layers = v.parse().expect("--warp LAYERS"),
+            "--bumps" => o.warp_bumps = v.parse().expect("--bumps N"),
+            "--refine" => o.refine = match v.as_str() { "none" => Refine::None, "paper" => Refine::Paper, "grad" => Refine::Gradient, _ => Refine::Trajectory },
             "--shapes" => shapes = v.split(',').map(String::from).collect(),
             "--out" => out = v.into(),
             "--no-plots" => { plots = false; i += 1; continue; }

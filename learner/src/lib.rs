@@ -10,6 +10,8 @@ pub mod gmm;
 pub mod sdp;
 pub mod demo;
 pub mod position;
+pub mod refine;
+pub mod warp;
 pub mod metrics;
 pub mod lasa;
 pub mod bench_lasa;

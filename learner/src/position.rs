@@ -47,6 +47,7 @@ use crate::demo::DemoSet;
 use crate::error::{LearnerError, Result};
 use crate::gmm::{fit_em, EmOptions, Gating, Gmm, Gmr};
 use crate::metrics;
+use crate::warp::Warp;
 use crate::sdp::{max_eig, min_eig, LinExpr, MatVar, SdpBuilder, SdpSettings, SymExpr};
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
@@ -77,6 +78,9 @@ pub enum Refine {
     /// [`Refine::Paper`] for several candidate metrics; keep the one whose rollouts best follow
     /// the training demos (see the module docs).
     Trajectory,
+    /// [`Refine::Trajectory`], then certified gradient refinement of the gating and the `A_k`
+    /// on the rollout error ([`crate::refine`]): every iterate satisfies Eq. 17 exactly.
+    Gradient,
 }
 
 /// Settings of [`train`].
@@ -100,6 +104,10 @@ pub struct TrainOptions {
     pub refine: Refine,
     /// Far-start ring / sphere: number of starts (d = 2) or minimum number (d ≥ 3).
     pub far_starts: usize,
+    /// Coupling layers of the warp learned by [`Refine::Gradient`] (0 = no warp: Eq. 8 in `x`).
+    pub warp_layers: usize,
+    /// Bump centres per other coordinate in each warp layer.
+    pub warp_bumps: usize,
 }
 
 impl Default for TrainOptions {
@@ -114,6 +122,8 @@ impl Default for TrainOptions {
             seed: 1,
             refine: Refine::Trajectory,
             far_starts: 16,
+            warp_layers: 0,
+            warp_bumps: 8,
         }
     }
 }
@@ -149,6 +159,10 @@ pub struct PositionModel {
     pub a: Vec<Rows>,
     /// `b_k = −A_k x*`.
     pub b: Vec<Vec<f64>>,
+    /// Optional warp `z = φ(x)` ([`crate::warp`]): when present, Eq. 8 holds in `z` (the GMM and
+    /// `A_k` above live there) and `ẋ = Jφ(x)⁻¹ f(φ(x))`. Absent in paper-faithful models.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub warp: Option<Warp>,
     #[serde(skip)]
     fast: Option<Fast>,
 }
@@ -181,6 +195,7 @@ impl PositionModel {
             means: gmm.means.iter().map(|v| v.iter().copied().collect()).collect(),
             covariances: gmm.covs.iter().map(to_rows).collect(),
             a: a.iter().map(to_rows).collect(),
+            warp: None,
             fast: None,
         };
         m.rebuild()?;
@@ -219,6 +234,12 @@ impl PositionModel {
         if af.iter().chain(self.goal.iter()).any(|v| !v.is_finite()) || !self.gamma.is_finite() {
             return Err(bad("non-finite parameter".into()));
         }
+        if let Some(w) = &self.warp {
+            w.validate().map_err(bad)?;
+            if w.d != d || w.centre.iter().zip(&self.goal).any(|(c, g)| (c - g).abs() > 1e-9 * (1.0 + g.abs())) {
+                return Err(bad("the warp is not centred on the goal (it must fix x*)".into()));
+            }
+        }
         self.fast = Some(Fast { gating, a: af });
         Ok(())
     }
@@ -254,6 +275,17 @@ impl VelocityField for PositionModel {
     }
     #[inline]
     fn velocity_into(&self, x: &[f64], out: &mut [f64]) {
+        match &self.warp {
+            None => self.field_into(x, out),
+            Some(w) => w.pull_back(x, out, &mut |z, o| self.field_into(z, o)),
+        }
+    }
+}
+
+impl PositionModel {
+    /// Eq. 8 itself, `Σ_k h_k(z) A_k (z − x*)` (in warped coordinates when there is a warp).
+    #[inline]
+    pub fn field_into(&self, x: &[f64], out: &mut [f64]) {
         let fast = self.fast.as_ref().expect("PositionModel used before rebuild()");
         let d = self.goal.len();
         let k = fast.gating.k();
@@ -595,6 +627,78 @@ impl Convex<'_> {
     }
 }
 
+/// Eq. 23 cost of a normalised model with its own gating.
+fn cx_cost_with(n: &Norm, model: &PositionModel) -> f64 {
+    let mut s = 0.0;
+    let mut f = vec![0.0; n.d];
+    for (x, xd) in n.x.iter().zip(&n.xd) {
+        model.velocity_into(x, &mut f);
+        s += f.iter().zip(xd).map(|(a, b)| (a - b).powi(2)).sum::<f64>();
+    }
+    0.5 * s / n.x.len() as f64
+}
+
+/// Certified gradient refinement ([`crate::refine`]) of the gating and `A_k` for the metric
+/// `m`; returns the refined joint GMM (x-marginal replaced, ẋ block kept) and `A_k`.
+#[allow(clippy::type_complexity)]
+fn gradient_refine(n: &Norm, gmm: &Gmm, opts: &TrainOptions, m: &DMatrix<f64>, a: &[DMatrix<f64>]) -> Option<(Gmm, Vec<DMatrix<f64>>, Option<Warp>)> {
+    let d = n.d;
+    let l = nalgebra::Cholesky::new(m.clone())?.l();
+    let means: Vec<Vec<f64>> = gmm.means.iter().map(|mu| mu.rows(0, d).iter().copied().collect()).collect();
+    let covs: Vec<DMatrix<f64>> = gmm.covs.iter().map(|c| c.slice((0, 0), (d, d)).into_owned()).collect();
+    let start = crate::refine::Field::from_gating(&gmm.priors, &means, &covs, a)?;
+    // Demos at about 100 points each (Euler steps of the loss).
+    let mut demos = Vec::new();
+    let mut dts = Vec::new();
+    for (dm, &dt) in n.demos.iter().zip(&n.demo_dt) {
+        let stride = dm.len().div_ceil(100).max(1);
+        let mut pts: Vec<Vec<f64>> = dm.iter().step_by(stride).cloned().collect();
+        if (dm.len() - 1) % stride != 0 {
+            pts.push(dm[dm.len() - 1].clone());
+        }
+        demos.push(pts);
+        dts.push(dt * stride as f64);
+    }
+    let mut start = start;
+    if opts.warp_layers > 0 && d >= 2 {
+        let mut range = vec![(f64::INFINITY, f64::NEG_INFINITY); d];
+        for dm in &demos {
+            for p in dm {
+                for i in 0..d {
+                    range[i].0 = range[i].0.min(p[i]);
+                    range[i].1 = range[i].1.max(p[i]);
+                }
+            }
+        }
+        let range: Vec<(f64, f64)> = range.iter().map(|&(lo, hi)| (lo - 0.1, hi + 0.1)).collect();
+        start.warp = Some(crate::warp::Warp::identity(d, vec![0.0; d], 1.0, opts.warp_layers, opts.warp_bumps, &range));
+    }
+    let target = crate::refine::Target { demos, dt: dts };
+    let ev = |k: &str, d: f64| std::env::var(k).ok().and_then(|v| v.parse().ok()).unwrap_or(d);
+    let st = crate::refine::RefineSettings { margin: 0.5 * opts.eps, iterations: ev("RI", 150.0) as usize, step: ev("RS", 0.01), velocity_weight: ev("RV", 0.01), tail: ev("RT", 0.5), warp_ridge: ev("RW", 1e-4) };
+    let t0 = std::time::Instant::now();
+    let r = crate::refine::refine(&start, &l, opts.gamma, &target, &st);
+    if std::env::var("RDBG").is_ok() { eprintln!("refine K={} loss {:.3e} -> {:.3e} in {:.3}s", gmm.k(), r.initial_loss, r.loss, t0.elapsed().as_secs_f64()); }
+    if !(r.loss < r.initial_loss) {
+        return None;
+    }
+    let (priors, gm, gc) = r.field.to_gating();
+    let mut g2 = gmm.clone();
+    for kk in 0..gmm.k() {
+        g2.priors[kk] = priors[kk];
+        for i in 0..d {
+            g2.means[kk][i] = gm[kk][i];
+        }
+        let syy = gmm.covs[kk].slice((d, d), (d, d)).into_owned();
+        let mut c = DMatrix::zeros(2 * d, 2 * d);
+        c.slice_mut((0, 0), (d, d)).copy_from(&gc[kk]);
+        c.slice_mut((d, d), (d, d)).copy_from(&syy);
+        g2.covs[kk] = c;
+    }
+    g2.validate().ok()?;
+    Some((g2, r.field.a_mats(), r.field.warp))
+}
+
 /// Gating on normalised coordinates (goal at the origin).
 fn norm_model(n: &Norm, gmm_norm: &Gmm, gamma: f64, m: &DMatrix<f64>, a: &[DMatrix<f64>]) -> Result<PositionModel> {
     PositionModel::from_parts(vec![0.0; n.d], gamma, m, gmm_norm, a)
@@ -619,6 +723,10 @@ fn trajectory_score(model: &PositionModel, n: &Norm) -> f64 {
     s / n.demos.len() as f64
 }
 
+fn ratios() -> Vec<f64> {
+    std::env::var("RATIOS").ok().map(|v| v.split(',').map(|x| x.parse().unwrap()).collect()).unwrap_or(vec![1.5, 3.0, 8.0])
+}
+
 /// Candidate metrics around `m0` for the trajectory refinement: stretch `m0` along each of
 /// its eigen-directions and along rotated directions (d = 2: a small grid of shapes).
 fn metric_candidates(m0: &DMatrix<f64>) -> Vec<DMatrix<f64>> {
@@ -629,7 +737,7 @@ fn metric_candidates(m0: &DMatrix<f64>) -> Vec<DMatrix<f64>> {
             let th = std::f64::consts::PI * ti as f64 / 8.0;
             let (c, s) = (th.cos(), th.sin());
             let u = DMatrix::from_row_slice(2, 2, &[c, -s, s, c]);
-            for &ratio in &[1.5, 3.0, 8.0] {
+            for &ratio in &ratios() {
                 let dgn = DMatrix::from_diagonal(&DVector::from_row_slice(&[1.0, ratio]));
                 out.push(&u * dgn * u.transpose());
             }
@@ -771,7 +879,7 @@ fn train_fixed(set: &DemoSet, opts: &TrainOptions) -> Result<(Uncertified, f64)>
     let mut best_score = f64::NAN;
     match opts.refine {
         Refine::None => {}
-        Refine::Paper | Refine::Trajectory => {
+        Refine::Paper | Refine::Trajectory | Refine::Gradient => {
             let a1 = cx.a_step(&m0)?;
             let c1 = cx.cost(&a1);
             if c1 <= best_cost {
@@ -780,7 +888,7 @@ fn train_fixed(set: &DemoSet, opts: &TrainOptions) -> Result<(Uncertified, f64)>
             }
         }
     }
-    if opts.refine == Refine::Trajectory {
+    if matches!(opts.refine, Refine::Trajectory | Refine::Gradient) {
         best_score = trajectory_score(&norm_model(&n, &gmm, opts.gamma, &best_m, &best_a)?, &n);
         for (i, mc) in metric_candidates(&m0).into_iter().enumerate() {
             let Ok(ac) = cx.a_step(&mc) else { continue };
@@ -798,7 +906,28 @@ fn train_fixed(set: &DemoSet, opts: &TrainOptions) -> Result<(Uncertified, f64)>
     if best_score.is_nan() {
         best_score = trajectory_score(&norm_model(&n, &gmm, opts.gamma, &best_m, &best_a)?, &n);
     }
-    let model = denormalise(&n, &gmm, opts.gamma, &best_m, &best_a)?;
+    let mut gmm = gmm;
+    let mut warp = None;
+    if opts.refine == Refine::Gradient {
+        if let Some((g2, a2, w2)) = gradient_refine(&n, &gmm, opts, &best_m, &best_a) {
+            let mut model = norm_model(&n, &g2, opts.gamma, &best_m, &a2)?;
+            model.warp = w2.clone();
+            let sc = trajectory_score(&model, &n);
+            if sc < best_score {
+                best_score = sc;
+                best_cost = cx_cost_with(&n, &model);
+                gmm = g2;
+                best_a = a2;
+                warp = w2;
+            }
+        }
+    }
+    let mut model = denormalise(&n, &gmm, opts.gamma, &best_m, &best_a)?;
+    if let Some(mut w) = warp {
+        w.centre = n.goal.clone();
+        w.scale = n.radius;
+        model.warp = Some(w);
+    }
     let scale = (n.radius / n.duration).powi(2);
     Ok((
         Uncertified {

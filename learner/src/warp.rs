@@ -1,0 +1,361 @@
+//! A smooth global diffeomorphism `z = φ(x)` of `ℝ^d` that fixes the goal, used to widen the
+//! class of motions a CDSP position model can represent while keeping its guarantee.
+//!
+//! Why: with a constant metric `M_p`, Eq. 8 under Eq. 17 makes `(x − x*)ᵀ M_p (x − x*)` decrease
+//! along every trajectory, so a demonstration that moves away from the goal in every quadratic
+//! norm (LASA's DoubleBendedLine, GShape, the Leaf shapes) cannot be reproduced. The paper names
+//! this limit (Sect. 6) and proposes a state-dependent metric as future work. Here the CDSP
+//! model is learned in warped coordinates instead: `ż = f(z)` is Eq. 8 with Eq. 17, and
+//! `ẋ = Jφ(x)⁻¹ f(φ(x))`. Since `z(t) = φ(x(t))` and φ is a bijection with `φ(x*) = x*`,
+//! every trajectory still converges to `x*` (the contraction metric in `x` is `Jφᵀ M_p Jφ`,
+//! state dependent).
+//!
+//! φ is a composition of additive coupling layers: layer `ℓ` adds `t_ℓ(x_{−j})` to one
+//! coordinate `j` using the others, `t_ℓ(u) = Σ_m w_m (ψ_m(u) − ψ_m(0_u*))` with Gaussian
+//! bumps ψ_m. Each layer is invertible for **any** weights (its inverse subtracts the same
+//! term), has unit-triangular Jacobian (so `Jφ` is never singular), and maps the goal to
+//! itself. No constraint on the weights is needed for the guarantee.
+//!
+//! Coordinates: `φ(x) = c + s · φ̃((x − c) / s)` with centre `c` (the goal) and scale `s` (the
+//! data radius); the layers act on the normalised `φ̃`.
+//!
+//! ```
+//! use learner::warp::Warp;
+//! let mut w = Warp::identity(2, vec![0.0, 0.0], 1.0, 4, 8, &[(-1.0, 1.0), (-1.0, 1.0)]);
+//! w.layers[0].w[3] = 0.4;
+//! let x = [0.3, -0.2];
+//! let z = w.apply(&x);
+//! let back = w.invert(&z);
+//! assert!((back[0] - x[0]).abs() < 1e-12 && (back[1] - x[1]).abs() < 1e-12);
+//! assert_eq!(w.apply(&[0.0, 0.0]), vec![0.0, 0.0]);
+//! ```
+
+use serde::{Deserialize, Serialize};
+
+/// One additive coupling layer: `x_j += Σ_m w_m (ψ_m(x_{−j}) − ψ_m(0))`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Layer {
+    /// The coordinate this layer moves.
+    pub j: usize,
+    /// Bump centres in the other `d − 1` coordinates, flat `m × (d − 1)`.
+    pub centres: Vec<f64>,
+    /// Bump width σ (normalised units).
+    pub sigma: f64,
+    /// Weights `w_m`.
+    pub w: Vec<f64>,
+}
+
+/// The warp φ; see the module docs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Warp {
+    /// Dimension.
+    pub d: usize,
+    /// Centre `c` (the goal), data units.
+    pub centre: Vec<f64>,
+    /// Scale `s` (data units per normalised unit).
+    pub scale: f64,
+    /// Layers, applied in order.
+    pub layers: Vec<Layer>,
+}
+
+impl Layer {
+    fn n_other(&self, d: usize) -> usize {
+        d - 1
+    }
+
+    /// `ψ_m(u)` with `u` the other coordinates of `x`.
+    #[inline]
+    fn bump(&self, d: usize, m: usize, x: &[f64], zero: bool) -> f64 {
+        let no = self.n_other(d);
+        let c = &self.centres[m * no..(m + 1) * no];
+        let mut s = 0.0;
+        let mut q = 0;
+        for i in 0..d {
+            if i == self.j {
+                continue;
+            }
+            let u = if zero { 0.0 } else { x[i] };
+            s += (u - c[q]).powi(2);
+            q += 1;
+        }
+        (-0.5 * s / (self.sigma * self.sigma)).exp()
+    }
+
+    /// `t(u)` and, into `grad` (length d, zero at j), `∇_x t`.
+    #[inline]
+    fn eval(&self, d: usize, x: &[f64], grad: Option<&mut [f64]>) -> f64 {
+        let no = self.n_other(d);
+        let inv_s2 = 1.0 / (self.sigma * self.sigma);
+        let mut t = 0.0;
+        let mut grad = grad;
+        if let Some(g) = grad.as_deref_mut() {
+            g.iter_mut().for_each(|v| *v = 0.0);
+        }
+        for m in 0..self.w.len() {
+            let wm = self.w[m];
+            if wm == 0.0 {
+                continue;
+            }
+            let p = self.bump(d, m, x, false);
+            t += wm * (p - self.bump(d, m, x, true));
+            if let Some(g) = grad.as_deref_mut() {
+                let c = &self.centres[m * no..(m + 1) * no];
+                let mut q = 0;
+                for i in 0..d {
+                    if i == self.j {
+                        continue;
+                    }
+                    g[i] -= wm * p * (x[i] - c[q]) * inv_s2;
+                    q += 1;
+                }
+            }
+        }
+        t
+    }
+}
+
+impl Warp {
+    /// The identity warp with `layers` coupling layers (cycling over the coordinates) and
+    /// `per_axis` bump centres per other coordinate on a grid over `range` (normalised units,
+    /// one `(lo, hi)` per coordinate).
+    pub fn identity(d: usize, centre: Vec<f64>, scale: f64, layers: usize, per_axis: usize, range: &[(f64, f64)]) -> Self {
+        let mut out = Vec::with_capacity(layers);
+        for l in 0..layers {
+            let j = l % d;
+            let others: Vec<usize> = (0..d).filter(|&i| i != j).collect();
+            let no = others.len();
+            let n = per_axis.max(1).pow(no as u32);
+            let mut centres = Vec::with_capacity(n * no);
+            let mut spacing = f64::INFINITY;
+            for idx in 0..n {
+                let mut r = idx;
+                for &i in &others {
+                    let a = r % per_axis.max(1);
+                    r /= per_axis.max(1);
+                    let (lo, hi) = range[i];
+                    let step = if per_axis > 1 { (hi - lo) / (per_axis - 1) as f64 } else { hi - lo };
+                    spacing = spacing.min(step.abs().max(1e-6));
+                    centres.push(lo + step * a as f64);
+                }
+            }
+            let sigma = if spacing.is_finite() { spacing } else { 1.0 };
+            out.push(Layer { j, centres, sigma, w: vec![0.0; n] });
+        }
+        Warp { d, centre, scale, layers: out }
+    }
+
+    /// Number of weights.
+    pub fn n_weights(&self) -> usize {
+        self.layers.iter().map(|l| l.w.len()).sum()
+    }
+
+    /// Is every weight zero (φ = identity)?
+    pub fn is_identity(&self) -> bool {
+        self.layers.iter().all(|l| l.w.iter().all(|&w| w == 0.0))
+    }
+
+    /// Check shapes and finiteness; `what` names the problem.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        if self.d < 2 || self.centre.len() != self.d {
+            return Err(format!("warp: dimension {} with a centre of length {}", self.d, self.centre.len()));
+        }
+        if !(self.scale > 0.0 && self.scale.is_finite()) {
+            return Err(format!("warp: scale {} must be > 0", self.scale));
+        }
+        for (i, l) in self.layers.iter().enumerate() {
+            if l.j >= self.d || l.centres.len() != l.w.len() * (self.d - 1) {
+                return Err(format!("warp layer {i}: coordinate {} or {} centres for {} weights", l.j, l.centres.len(), l.w.len()));
+            }
+            if !(l.sigma > 0.0) || l.w.iter().chain(&l.centres).any(|v| !v.is_finite()) {
+                return Err(format!("warp layer {i}: non-finite or non-positive parameters"));
+            }
+        }
+        Ok(())
+    }
+
+    /// `φ̃` on normalised coordinates, in place.
+    pub fn forward_norm(&self, x: &mut [f64]) {
+        for l in &self.layers {
+            let t = l.eval(self.d, x, None);
+            x[l.j] += t;
+        }
+    }
+
+    /// `φ(x)` in data units.
+    pub fn apply(&self, x: &[f64]) -> Vec<f64> {
+        let mut y: Vec<f64> = x.iter().zip(&self.centre).map(|(a, c)| (a - c) / self.scale).collect();
+        self.forward_norm(&mut y);
+        y.iter().zip(&self.centre).map(|(a, c)| c + self.scale * a).collect()
+    }
+
+    /// `φ⁻¹(z)` in data units (exact: each layer subtracts its own term).
+    pub fn invert(&self, z: &[f64]) -> Vec<f64> {
+        let mut y: Vec<f64> = z.iter().zip(&self.centre).map(|(a, c)| (a - c) / self.scale).collect();
+        for l in self.layers.iter().rev() {
+            let t = l.eval(self.d, &y, None);
+            y[l.j] -= t;
+        }
+        y.iter().zip(&self.centre).map(|(a, c)| c + self.scale * a).collect()
+    }
+
+    /// `z = φ(x)` (data units) and `v = Jφ(x)⁻¹ f` for the `f` that `field` returns at `z`.
+    /// `x` and `out` have length d ≤ 16.
+    pub fn pull_back(&self, x: &[f64], out: &mut [f64], field: &mut dyn FnMut(&[f64], &mut [f64])) {
+        let d = self.d;
+        let nl = self.layers.len();
+        // Gradients of every layer at its input, for the inverse Jacobian (≤ 16 layers on the
+        // stack, more on the heap).
+        let mut gbuf = [0.0f64; 16 * 16];
+        let mut gvec;
+        let grads: &mut [f64] = if nl * d <= gbuf.len() {
+            &mut gbuf[..nl * d]
+        } else {
+            gvec = vec![0.0; nl * d];
+            &mut gvec
+        };
+        let mut y = [0.0f64; 16];
+        for i in 0..d {
+            y[i] = (x[i] - self.centre[i]) / self.scale;
+        }
+        for (li, l) in self.layers.iter().enumerate() {
+            let t = l.eval(d, &y[..d], Some(&mut grads[li * d..(li + 1) * d]));
+            y[l.j] += t;
+        }
+        let mut z = [0.0f64; 16];
+        for i in 0..d {
+            z[i] = self.centre[i] + self.scale * y[i];
+        }
+        field(&z[..d], out);
+        // Jφ = J_L ⋯ J_1 with J_ℓ = I + e_j gᵀ (g_j = 0), so J_ℓ⁻¹ = I − e_j gᵀ.
+        for (li, l) in self.layers.iter().enumerate().rev() {
+            let g = &grads[li * d..(li + 1) * d];
+            let mut s = 0.0;
+            for i in 0..d {
+                s += g[i] * out[i];
+            }
+            out[l.j] -= s;
+        }
+    }
+
+    /// Backward pass of `φ̃` at normalised `x`: given `∂L/∂z` in `gz` (destroyed), add
+    /// `∂L/∂w` into `gw` (flat over layers, in order).
+    pub fn vjp_weights_norm(&self, x: &[f64], gz: &mut [f64], gw: &mut [f64], scratch: &mut Vec<f64>) {
+        let d = self.d;
+        // forward, keeping every layer's input
+        scratch.clear();
+        let mut y = x.to_vec();
+        for l in &self.layers {
+            scratch.extend_from_slice(&y);
+            let t = l.eval(d, &y, None);
+            y[l.j] += t;
+        }
+        let mut off = self.n_weights();
+        let mut g = vec![0.0; d];
+        for (li, l) in self.layers.iter().enumerate().rev() {
+            off -= l.w.len();
+            let xin = &scratch[li * d..(li + 1) * d];
+            let gj = gz[l.j];
+            if gj != 0.0 {
+                for m in 0..l.w.len() {
+                    gw[off + m] += gj * (l.bump(d, m, xin, false) - l.bump(d, m, xin, true));
+                }
+                l.eval(d, xin, Some(&mut g));
+                for i in 0..d {
+                    gz[i] += gj * g[i];
+                }
+            }
+        }
+    }
+
+    /// All weights, flat over layers.
+    pub fn weights(&self) -> Vec<f64> {
+        self.layers.iter().flat_map(|l| l.w.iter().copied()).collect()
+    }
+
+    /// Set all weights from a flat slice.
+    pub fn set_weights(&mut self, w: &[f64]) {
+        let mut off = 0;
+        for l in &mut self.layers {
+            let n = l.w.len();
+            l.w.copy_from_slice(&w[off..off + n]);
+            off += n;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn warp(d: usize) -> Warp {
+        let mut w = Warp::identity(d, vec![0.5; d], 2.0, 5, 4, &vec![(-1.0, 1.0); d]);
+        let n = w.n_weights();
+        let ws: Vec<f64> = (0..n).map(|i| 0.3 * ((i as f64) * 1.7).sin()).collect();
+        w.set_weights(&ws);
+        w
+    }
+
+    #[test]
+    fn inverse_and_goal_are_exact() {
+        for d in [2, 3] {
+            let w = warp(d);
+            assert_eq!(w.apply(&vec![0.5; d]), vec![0.5; d]);
+            for s in 0..20 {
+                let x: Vec<f64> = (0..d).map(|i| ((s * 7 + i * 3) as f64).sin() * 3.0).collect();
+                let back = w.invert(&w.apply(&x));
+                for i in 0..d {
+                    assert!((back[i] - x[i]).abs() < 1e-12);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn pull_back_inverts_the_jacobian() {
+        for d in [2, 3] {
+            let w = warp(d);
+            let x: Vec<f64> = (0..d).map(|i| 0.2 + 0.4 * i as f64).collect();
+            let f: Vec<f64> = (0..d).map(|i| 1.0 - 0.7 * i as f64).collect();
+            let mut v = vec![0.0; d];
+            w.pull_back(&x, &mut v, &mut |_, o| o.copy_from_slice(&f));
+            // Jφ v ≈ f by central differences of φ along v
+            let h = 1e-6;
+            let xp: Vec<f64> = x.iter().zip(&v).map(|(a, b)| a + h * b).collect();
+            let xm: Vec<f64> = x.iter().zip(&v).map(|(a, b)| a - h * b).collect();
+            let (zp, zm) = (w.apply(&xp), w.apply(&xm));
+            for i in 0..d {
+                let jv = (zp[i] - zm[i]) / (2.0 * h);
+                assert!((jv - f[i]).abs() < 1e-6, "d={d} i={i}: {jv} vs {}", f[i]);
+            }
+        }
+    }
+
+    #[test]
+    fn weight_gradient_matches_finite_differences() {
+        let d = 2;
+        let w = warp(d);
+        let x = [0.3, -0.4];
+        let c = [0.7, -1.1];
+        let loss = |w: &Warp| {
+            let mut y = x.to_vec();
+            w.forward_norm(&mut y);
+            y[0] * c[0] + y[1] * c[1]
+        };
+        let mut gw = vec![0.0; w.n_weights()];
+        let mut gz = c.to_vec();
+        w.vjp_weights_norm(&x, &mut gz, &mut gw, &mut Vec::new());
+        let base = w.weights();
+        for i in 0..base.len() {
+            let mut p = w.clone();
+            let mut b = base.clone();
+            b[i] += 1e-6;
+            p.set_weights(&b);
+            let mut m = w.clone();
+            let mut b2 = base.clone();
+            b2[i] -= 1e-6;
+            m.set_weights(&b2);
+            let num = (loss(&p) - loss(&m)) / 2e-6;
+            assert!((num - gw[i]).abs() < 1e-6, "weight {i}: {num} vs {}", gw[i]);
+        }
+    }
+}
