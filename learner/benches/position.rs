@@ -1,5 +1,5 @@
 //! Criterion benches: evaluating f(x) of a CDSP position model (K = 10, d = 2 and d = 3) and a
-//! 1,000-step RK4 rollout. Run: `cargo bench -p learner --bench position`.
+//! 1,000-step RK4 rollout; also f(x) with the trainer's default warp. Run: `cargo bench -p learner --bench position`.
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use learner::gmm::Gmm;
 use learner::metrics::rollout;
@@ -25,7 +25,31 @@ fn model(d: usize, k: usize) -> PositionModel {
     PositionModel::from_parts(vec![0.0; d], 0.5, &DMatrix::identity(d, d), &g, &a).unwrap()
 }
 
+/// The default warp of the trainer: 4 coupling layers, 8 bumps per other axis for d = 2 and
+/// 5 per axis (25) for d = 3, with non-zero weights.
+fn warped(d: usize, k: usize) -> PositionModel {
+    let mut m = model(d, k);
+    let per_axis = if d == 2 { 8 } else { 5 };
+    let mut w = learner::warp::Warp::identity(d, vec![0.0; d], 3.0, 4, per_axis, &vec![(-1.2, 1.2); d]);
+    let n = w.n_weights();
+    w.set_weights(&(0..n).map(|i| 0.2 * (i as f64 * 0.7).sin()).collect::<Vec<_>>());
+    m.warp = Some(w);
+    m.rebuild().unwrap();
+    m
+}
+
 fn bench(c: &mut Criterion) {
+    for d in [2usize, 3] {
+        let m = warped(d, 10);
+        let x = vec![1.5; d];
+        let mut out = vec![0.0; d];
+        c.bench_function(&format!("f(x) K=10 d={d} warped"), |b| {
+            b.iter(|| {
+                m.velocity_into(black_box(&x), &mut out);
+                black_box(out[0])
+            })
+        });
+    }
     for d in [2usize, 3] {
         let m = model(d, 10);
         let x = vec![1.5; d];

@@ -1,6 +1,6 @@
 //! The LASA benchmark without the CLI (same library call as `cdsp bench lasa`), for
 //! development and when the `cdsp` binary is not buildable:
-//! `cargo run --release -p learner --example lasa_eval -- [--k N] [--gamma G] [--refine none|paper|traj] [--shapes A,B] [--out DIR] [--no-plots]`
+//! `cargo run --release -p learner --example lasa_eval -- [--k N] [--gamma G] [--refine none|paper|traj|grad] [--warp LAYERS] [--shapes A,B] [--out DIR] [--no-plots]`
 use learner::{bench_lasa, lasa, position::{Refine, TrainOptions}};
 
 fn main() {
@@ -17,7 +17,7 @@ fn main() {
             "--gamma" => o.gamma = v.parse().expect("--gamma G"),
             "--warp" => o.warp_layers = v.parse().expect("--warp LAYERS"),
             "--bumps" => o.warp_bumps = v.parse().expect("--bumps N"),
-            "--refine" => o.refine = match v.as_str() { "none" => Refine::None, "paper" => Refine::Paper, "grad" => Refine::Gradient, _ => Refine::Trajectory },
+            "--refine" => o.refine = match v.as_str() { "none" => Refine::None, "paper" => Refine::Paper, "traj" | "trajectory" => Refine::Trajectory, _ => Refine::Gradient },
             "--shapes" => shapes = v.split(',').map(String::from).collect(),
             "--out" => out = v.into(),
             "--no-plots" => { plots = false; i += 1; continue; }

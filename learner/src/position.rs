@@ -19,6 +19,14 @@
 //!    candidate whose rollouts from the demo starts best follow the demos (swept area on the
 //!    training data) wins. Every candidate is contracting by construction; the chosen one is
 //!    still certified.
+//! 5. Default ([`Refine::Gradient`]): step 4 chooses K; then, for that K, projected Adam on the
+//!    rollout error refines the gating, the `A_k` and a warp `z = φ(x)` ([`crate::warp`], a
+//!    composition of additive coupling layers, a diffeomorphism for any weights). Eq. 8 with
+//!    Eq. 17 then holds in `z`, which lifts the constant-metric limit the paper names (its
+//!    Sect. 6: `(x − x*)ᵀ M_p (x − x*)` must decrease) while every trajectory still converges to
+//!    `x*`. Every iterate satisfies Eq. 17 exactly ([`crate::refine`]); the refined model is
+//!    kept only if its rollouts follow the demos better, and it is certified like any other.
+//!    `warp_layers: 0` keeps Eq. 8 in `x` (refined gating and `A_k` only).
 //!
 //! `b_k = −A_k x*` enforces Eq. 18 exactly. The joint GMM exposed by [`PositionModel::gmm`]
 //! is made consistent with `A_k, b_k` (`μ_ẋ = A_k μ_x + b_k`, `Σ_ẋx = A_k Σ_x`), so the
@@ -104,10 +112,13 @@ pub struct TrainOptions {
     pub refine: Refine,
     /// Far-start ring / sphere: number of starts (d = 2) or minimum number (d ≥ 3).
     pub far_starts: usize,
-    /// Coupling layers of the warp learned by [`Refine::Gradient`] (0 = no warp: Eq. 8 in `x`).
+    /// Coupling layers of the warp learned by [`Refine::Gradient`] (0 = no warp: Eq. 8 in `x`;
+    /// used for d = 2 and 3 only).
     pub warp_layers: usize,
-    /// Bump centres per other coordinate in each warp layer.
+    /// Bump centres per other coordinate in each warp layer (at most 5 for d ≥ 3).
     pub warp_bumps: usize,
+    /// Adam iterations of [`Refine::Gradient`].
+    pub gradient_iterations: usize,
 }
 
 impl Default for TrainOptions {
@@ -120,10 +131,11 @@ impl Default for TrainOptions {
             em_restarts: 2,
             em_reg: 1e-3,
             seed: 1,
-            refine: Refine::Trajectory,
+            refine: Refine::Gradient,
             far_starts: 16,
-            warp_layers: 0,
+            warp_layers: 4,
             warp_bumps: 8,
+            gradient_iterations: 300,
         }
     }
 }
@@ -233,6 +245,9 @@ impl PositionModel {
         }
         if af.iter().chain(self.goal.iter()).any(|v| !v.is_finite()) || !self.gamma.is_finite() {
             return Err(bad("non-finite parameter".into()));
+        }
+        if let Some(w) = &mut self.warp {
+            w.prepare();
         }
         if let Some(w) = &self.warp {
             w.validate().map_err(bad)?;
@@ -660,7 +675,7 @@ fn gradient_refine(n: &Norm, gmm: &Gmm, opts: &TrainOptions, m: &DMatrix<f64>, a
         dts.push(dt * stride as f64);
     }
     let mut start = start;
-    if opts.warp_layers > 0 && d >= 2 {
+    if opts.warp_layers > 0 && (2..=3).contains(&d) {
         let mut range = vec![(f64::INFINITY, f64::NEG_INFINITY); d];
         for dm in &demos {
             for p in dm {
@@ -671,14 +686,12 @@ fn gradient_refine(n: &Norm, gmm: &Gmm, opts: &TrainOptions, m: &DMatrix<f64>, a
             }
         }
         let range: Vec<(f64, f64)> = range.iter().map(|&(lo, hi)| (lo - 0.1, hi + 0.1)).collect();
-        start.warp = Some(crate::warp::Warp::identity(d, vec![0.0; d], 1.0, opts.warp_layers, opts.warp_bumps, &range));
+        let per_axis = if d >= 3 { opts.warp_bumps.min(5) } else { opts.warp_bumps };
+        start.warp = Some(crate::warp::Warp::identity(d, vec![0.0; d], 1.0, opts.warp_layers, per_axis, &range));
     }
     let target = crate::refine::Target { demos, dt: dts };
-    let ev = |k: &str, d: f64| std::env::var(k).ok().and_then(|v| v.parse().ok()).unwrap_or(d);
-    let st = crate::refine::RefineSettings { margin: 0.5 * opts.eps, iterations: ev("RI", 150.0) as usize, step: ev("RS", 0.01), velocity_weight: ev("RV", 0.01), tail: ev("RT", 0.5), warp_ridge: ev("RW", 1e-4) };
-    let t0 = std::time::Instant::now();
+    let st = crate::refine::RefineSettings { margin: 0.5 * opts.eps, iterations: opts.gradient_iterations, ..Default::default() };
     let r = crate::refine::refine(&start, &l, opts.gamma, &target, &st);
-    if std::env::var("RDBG").is_ok() { eprintln!("refine K={} loss {:.3e} -> {:.3e} in {:.3}s", gmm.k(), r.initial_loss, r.loss, t0.elapsed().as_secs_f64()); }
     if !(r.loss < r.initial_loss) {
         return None;
     }
@@ -723,10 +736,6 @@ fn trajectory_score(model: &PositionModel, n: &Norm) -> f64 {
     s / n.demos.len() as f64
 }
 
-fn ratios() -> Vec<f64> {
-    std::env::var("RATIOS").ok().map(|v| v.split(',').map(|x| x.parse().unwrap()).collect()).unwrap_or(vec![1.5, 3.0, 8.0])
-}
-
 /// Candidate metrics around `m0` for the trajectory refinement: stretch `m0` along each of
 /// its eigen-directions and along rotated directions (d = 2: a small grid of shapes).
 fn metric_candidates(m0: &DMatrix<f64>) -> Vec<DMatrix<f64>> {
@@ -737,7 +746,7 @@ fn metric_candidates(m0: &DMatrix<f64>) -> Vec<DMatrix<f64>> {
             let th = std::f64::consts::PI * ti as f64 / 8.0;
             let (c, s) = (th.cos(), th.sin());
             let u = DMatrix::from_row_slice(2, 2, &[c, -s, s, c]);
-            for &ratio in &ratios() {
+            for &ratio in &[1.5, 3.0, 8.0] {
                 let dgn = DMatrix::from_diagonal(&DVector::from_row_slice(&[1.0, ratio]));
                 out.push(&u * dgn * u.transpose());
             }
@@ -836,14 +845,24 @@ pub fn train(set: &DemoSet, opts: &TrainOptions) -> Result<TrainReport> {
     }
     let mut best: Option<(Uncertified, f64)> = None;
     let mut last_err = None;
+    // K is chosen on the candidate-metric models; only the chosen K gets the (costlier)
+    // gradient refinement.
+    let gradient = opts.refine == Refine::Gradient;
     for k in AUTO_K {
-        match train_fixed(set, &TrainOptions { k, ..opts.clone() }) {
+        let o = TrainOptions { k, refine: if gradient { Refine::Trajectory } else { opts.refine }, ..opts.clone() };
+        match train_fixed(set, &o) {
             Ok((r, sc)) => {
                 if best.as_ref().is_none_or(|b| sc < b.1) {
                     best = Some((r, sc));
                 }
             }
             Err(e) => last_err = Some(e),
+        }
+    }
+    if gradient {
+        if let Some(b) = &best {
+            let k = b.0.model.k();
+            return finish(train_fixed(set, &TrainOptions { k, ..opts.clone() })?.0, set, opts);
         }
     }
     match (best, last_err) {

@@ -88,7 +88,7 @@ pub struct RefineSettings {
 
 impl Default for RefineSettings {
     fn default() -> Self {
-        RefineSettings { iterations: 150, step: 0.01, velocity_weight: 0.01, tail: 0.5, margin: 5e-5, warp_ridge: 1e-4 }
+        RefineSettings { iterations: 300, step: 0.02, velocity_weight: 0.01, tail: 0.5, margin: 5e-5, warp_ridge: 1e-5 }
     }
 }
 

@@ -32,23 +32,33 @@
 
 use serde::{Deserialize, Serialize};
 
-/// One additive coupling layer: `x_j += Σ_m w_m (ψ_m(x_{−j}) − ψ_m(0))`.
+/// Most bump centres per axis, and most bumps per layer (d ≤ 3: at most two other axes).
+pub const MAX_PER_AXIS: usize = 16;
+const MAX_BUMPS: usize = MAX_PER_AXIS * MAX_PER_AXIS;
+
+/// One additive coupling layer: `x_j += Σ_m w_m (ψ_m(x_{−j}) − ψ_m(0))`; the bumps ψ_m are
+/// Gaussians of width σ centred on the tensor grid of `axes`, so each is a product of
+/// one-dimensional factors (one `exp` per axis point, not per bump).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Layer {
     /// The coordinate this layer moves.
     pub j: usize,
-    /// Bump centres in the other `d − 1` coordinates, flat `m × (d − 1)`.
-    pub centres: Vec<f64>,
+    /// Centres along each other coordinate (in coordinate order, skipping `j`); bump `m` sits at
+    /// grid index `(m mod n₀, m div n₀)`.
+    pub axes: Vec<Vec<f64>>,
     /// Bump width σ (normalised units).
     pub sigma: f64,
     /// Weights `w_m`.
     pub w: Vec<f64>,
+    /// `ψ_m(0)`, cached by [`Warp::prepare`] (derived from the centres and σ).
+    #[serde(skip)]
+    psi0: Vec<f64>,
 }
 
 /// The warp φ; see the module docs.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Warp {
-    /// Dimension.
+    /// Dimension (2 or 3).
     pub d: usize,
     /// Centre `c` (the goal), data units.
     pub centre: Vec<f64>,
@@ -58,54 +68,103 @@ pub struct Warp {
     pub layers: Vec<Layer>,
 }
 
+/// Bump values at one point (the training-side table; [`Layer::eval`] avoids it).
+struct Basis {
+    n: usize,
+    p: [f64; MAX_BUMPS],
+}
+
 impl Layer {
-    fn n_other(&self, d: usize) -> usize {
-        d - 1
-    }
-
-    /// `ψ_m(u)` with `u` the other coordinates of `x`.
+    /// Bump values at `x` (or at the goal when `zero`).
     #[inline]
-    fn bump(&self, d: usize, m: usize, x: &[f64], zero: bool) -> f64 {
-        let no = self.n_other(d);
-        let c = &self.centres[m * no..(m + 1) * no];
-        let mut s = 0.0;
-        let mut q = 0;
-        for i in 0..d {
-            if i == self.j {
-                continue;
-            }
-            let u = if zero { 0.0 } else { x[i] };
-            s += (u - c[q]).powi(2);
-            q += 1;
-        }
-        (-0.5 * s / (self.sigma * self.sigma)).exp()
-    }
-
-    /// `t(u)` and, into `grad` (length d, zero at j), `∇_x t`.
-    #[inline]
-    fn eval(&self, d: usize, x: &[f64], grad: Option<&mut [f64]>) -> f64 {
-        let no = self.n_other(d);
+    fn basis(&self, x: &[f64], zero: bool) -> Basis {
         let inv_s2 = 1.0 / (self.sigma * self.sigma);
-        let mut t = 0.0;
-        let mut grad = grad;
-        if let Some(g) = grad.as_deref_mut() {
-            g.iter_mut().for_each(|v| *v = 0.0);
-        }
-        for m in 0..self.w.len() {
-            let wm = self.w[m];
-            if wm == 0.0 {
-                continue;
+        let mut u = [0.0f64; 2];
+        let mut q = 0;
+        for (i, &xi) in x.iter().enumerate() {
+            if i != self.j && q < 2 {
+                u[q] = if zero { 0.0 } else { xi };
+                q += 1;
             }
-            let p = self.bump(d, m, x, false);
-            t += wm * (p - self.bump(d, m, x, true));
-            if let Some(g) = grad.as_deref_mut() {
-                let c = &self.centres[m * no..(m + 1) * no];
-                let mut q = 0;
-                for i in 0..d {
-                    if i == self.j {
-                        continue;
-                    }
-                    g[i] -= wm * p * (x[i] - c[q]) * inv_s2;
+        }
+        let mut e = [[1.0f64; MAX_PER_AXIS]; 2];
+        for (q, ax) in self.axes.iter().enumerate() {
+            for (a, &c) in ax.iter().enumerate() {
+                let dd = u[q] - c;
+                e[q][a] = (-0.5 * dd * dd * inv_s2).exp();
+            }
+        }
+        let n0 = self.axes.first().map_or(1, |a| a.len());
+        let n1 = self.axes.get(1).map_or(1, |a| a.len());
+        let mut p = [0.0f64; MAX_BUMPS];
+        for b in 0..n1 {
+            for a in 0..n0 {
+                p[b * n0 + a] = e[0][a] * e[1][b];
+            }
+        }
+        Basis { n: n0 * n1, p }
+    }
+
+    /// `ψ_m(0)`, cached when prepared.
+    #[inline]
+    fn psi0(&self, m: usize, x: &[f64]) -> f64 {
+        if self.psi0.len() == self.w.len() {
+            self.psi0[m]
+        } else {
+            self.basis(x, true).p[m]
+        }
+    }
+
+    /// `t(u)` and, into `grad` (length d, zero at j), `∇_x t`. The hot path of `f(x)`: one
+    /// `exp` per axis point, no bump table.
+    #[inline]
+    fn eval(&self, x: &[f64], grad: Option<&mut [f64]>) -> f64 {
+        let inv_s2 = 1.0 / (self.sigma * self.sigma);
+        let mut u = [0.0f64; 2];
+        let mut q = 0;
+        for (i, &xi) in x.iter().enumerate() {
+            if i != self.j && q < 2 {
+                u[q] = xi;
+                q += 1;
+            }
+        }
+        let mut e = [[1.0f64; MAX_PER_AXIS]; 2];
+        let mut r = [[0.0f64; MAX_PER_AXIS]; 2];
+        for (q, ax) in self.axes.iter().enumerate() {
+            for (a, &c) in ax.iter().enumerate() {
+                let dd = u[q] - c;
+                e[q][a] = (-0.5 * dd * dd * inv_s2).exp();
+                r[q][a] = -dd * inv_s2;
+            }
+        }
+        let n0 = self.axes.first().map_or(1, |a| a.len());
+        let n1 = self.axes.get(1).map_or(1, |a| a.len());
+        let cached = self.psi0.len() == self.w.len();
+        let mut t = 0.0;
+        let (mut g0, mut g1) = (0.0, 0.0);
+        for b in 0..n1 {
+            let (e1, r1) = (e[1][b], r[1][b]);
+            let mut gb = 0.0;
+            for a in 0..n0 {
+                let m = b * n0 + a;
+                let wm = self.w[m];
+                let p = e[0][a] * e1;
+                let p0 = if cached { self.psi0[m] } else { self.psi0(m, x) };
+                t += wm * (p - p0);
+                let wp = wm * p;
+                g0 += wp * r[0][a];
+                gb += wp;
+            }
+            g1 += gb * r1;
+        }
+        if let Some(gr) = grad {
+            let g = [g0, g1];
+            let mut q = 0;
+            for (i, gi) in gr.iter_mut().enumerate() {
+                if i == self.j {
+                    *gi = 0.0;
+                } else {
+                    *gi = if q < 2 { g[q] } else { 0.0 };
                     q += 1;
                 }
             }
@@ -120,28 +179,36 @@ impl Warp {
     /// one `(lo, hi)` per coordinate).
     pub fn identity(d: usize, centre: Vec<f64>, scale: f64, layers: usize, per_axis: usize, range: &[(f64, f64)]) -> Self {
         let mut out = Vec::with_capacity(layers);
+        let per_axis = per_axis.clamp(1, MAX_PER_AXIS);
         for l in 0..layers {
             let j = l % d;
-            let others: Vec<usize> = (0..d).filter(|&i| i != j).collect();
-            let no = others.len();
-            let n = per_axis.max(1).pow(no as u32);
-            let mut centres = Vec::with_capacity(n * no);
+            let mut axes = Vec::new();
             let mut spacing = f64::INFINITY;
-            for idx in 0..n {
-                let mut r = idx;
-                for &i in &others {
-                    let a = r % per_axis.max(1);
-                    r /= per_axis.max(1);
-                    let (lo, hi) = range[i];
-                    let step = if per_axis > 1 { (hi - lo) / (per_axis - 1) as f64 } else { hi - lo };
-                    spacing = spacing.min(step.abs().max(1e-6));
-                    centres.push(lo + step * a as f64);
+            for (i, &(lo, hi)) in range.iter().enumerate().take(d) {
+                if i == j {
+                    continue;
                 }
+                let step = if per_axis > 1 { (hi - lo) / (per_axis - 1) as f64 } else { hi - lo };
+                spacing = spacing.min(step.abs().max(1e-6));
+                axes.push((0..per_axis).map(|a| lo + step * a as f64).collect::<Vec<f64>>());
             }
+            let n = axes.iter().map(|a| a.len()).product();
             let sigma = if spacing.is_finite() { spacing } else { 1.0 };
-            out.push(Layer { j, centres, sigma, w: vec![0.0; n] });
+            out.push(Layer { j, axes, sigma, w: vec![0.0; n], psi0: Vec::new() });
         }
-        Warp { d, centre, scale, layers: out }
+        let mut w = Warp { d, centre, scale, layers: out };
+        w.prepare();
+        w
+    }
+
+    /// Cache the constant bump values `ψ_m(0)` (call after deserialising).
+    pub fn prepare(&mut self) {
+        let d = self.d;
+        let zero = vec![0.0; d];
+        for l in &mut self.layers {
+            let bs = l.basis(&zero, true);
+            l.psi0 = bs.p[..bs.n.min(l.w.len())].to_vec();
+        }
     }
 
     /// Number of weights.
@@ -156,17 +223,24 @@ impl Warp {
 
     /// Check shapes and finiteness; `what` names the problem.
     pub fn validate(&self) -> std::result::Result<(), String> {
-        if self.d < 2 || self.centre.len() != self.d {
-            return Err(format!("warp: dimension {} with a centre of length {}", self.d, self.centre.len()));
+        if !(2..=3).contains(&self.d) || self.centre.len() != self.d {
+            return Err(format!("warp: dimension {} (2 or 3 supported) with a centre of length {}", self.d, self.centre.len()));
         }
         if !(self.scale > 0.0 && self.scale.is_finite()) {
             return Err(format!("warp: scale {} must be > 0", self.scale));
         }
         for (i, l) in self.layers.iter().enumerate() {
-            if l.j >= self.d || l.centres.len() != l.w.len() * (self.d - 1) {
-                return Err(format!("warp layer {i}: coordinate {} or {} centres for {} weights", l.j, l.centres.len(), l.w.len()));
+            let n: usize = l.axes.iter().map(|a| a.len()).product();
+            if l.j >= self.d || l.axes.len() != self.d - 1 || l.axes.iter().any(|a| a.is_empty() || a.len() > MAX_PER_AXIS) || n != l.w.len() {
+                return Err(format!(
+                    "warp layer {i}: coordinate {}, {} axes of sizes {:?} (1..={MAX_PER_AXIS} each) for {} weights",
+                    l.j,
+                    l.axes.len(),
+                    l.axes.iter().map(|a| a.len()).collect::<Vec<_>>(),
+                    l.w.len()
+                ));
             }
-            if !(l.sigma > 0.0) || l.w.iter().chain(&l.centres).any(|v| !v.is_finite()) {
+            if !(l.sigma > 0.0) || l.w.iter().chain(l.axes.iter().flatten()).any(|v| !v.is_finite()) {
                 return Err(format!("warp layer {i}: non-finite or non-positive parameters"));
             }
         }
@@ -176,7 +250,7 @@ impl Warp {
     /// `φ̃` on normalised coordinates, in place.
     pub fn forward_norm(&self, x: &mut [f64]) {
         for l in &self.layers {
-            let t = l.eval(self.d, x, None);
+            let t = l.eval(x, None);
             x[l.j] += t;
         }
     }
@@ -192,7 +266,7 @@ impl Warp {
     pub fn invert(&self, z: &[f64]) -> Vec<f64> {
         let mut y: Vec<f64> = z.iter().zip(&self.centre).map(|(a, c)| (a - c) / self.scale).collect();
         for l in self.layers.iter().rev() {
-            let t = l.eval(self.d, &y, None);
+            let t = l.eval(&y, None);
             y[l.j] -= t;
         }
         y.iter().zip(&self.centre).map(|(a, c)| c + self.scale * a).collect()
@@ -218,7 +292,7 @@ impl Warp {
             y[i] = (x[i] - self.centre[i]) / self.scale;
         }
         for (li, l) in self.layers.iter().enumerate() {
-            let t = l.eval(d, &y[..d], Some(&mut grads[li * d..(li + 1) * d]));
+            let t = l.eval(&y[..d], Some(&mut grads[li * d..(li + 1) * d]));
             y[l.j] += t;
         }
         let mut z = [0.0f64; 16];
@@ -246,7 +320,7 @@ impl Warp {
         let mut y = x.to_vec();
         for l in &self.layers {
             scratch.extend_from_slice(&y);
-            let t = l.eval(d, &y, None);
+            let t = l.eval(&y, None);
             y[l.j] += t;
         }
         let mut off = self.n_weights();
@@ -256,10 +330,11 @@ impl Warp {
             let xin = &scratch[li * d..(li + 1) * d];
             let gj = gz[l.j];
             if gj != 0.0 {
-                for m in 0..l.w.len() {
-                    gw[off + m] += gj * (l.bump(d, m, xin, false) - l.bump(d, m, xin, true));
+                let bs = l.basis(xin, false);
+                for m in 0..bs.n {
+                    gw[off + m] += gj * (bs.p[m] - l.psi0(m, xin));
                 }
-                l.eval(d, xin, Some(&mut g));
+                l.eval(xin, Some(&mut g));
                 for i in 0..d {
                     gz[i] += gj * g[i];
                 }

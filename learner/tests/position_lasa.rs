@@ -36,13 +36,7 @@ fn cdsp_beats_gmr_and_always_converges() {
         let mc = sea_c.iter().sum::<f64>() / 7.0;
         let mg = sea_g.iter().sum::<f64>() / 7.0;
         eprintln!("{name}: CDSP SEA {mc:.1} mm², GMR SEA {mg:.1} mm²");
-        // Measured: on Snake unconstrained GMR reproduces the demos better from their own starts
-        // (CDSP ≈ 277 vs GMR ≈ 168 mm²): a constant metric M_p makes ‖x − x*‖_M monotone along
-        // every CDSP trajectory, and Snake's bends violate that for any M. The paper's claim is
-        // asserted for the other three shapes; Snake keeps the convergence contrast below.
-        if name != "Snake" {
-            assert!(mc < 0.7 * mg, "{name}: CDSP {mc} not well below GMR {mg}");
-        }
+        assert!(mc < 0.7 * mg, "{name}: CDSP {mc} not well below GMR {mg}");
         let dt = set.demos[0].dt();
         let steps = 20 * set.demos[0].len();
         let r = set.radius();
@@ -60,4 +54,27 @@ fn training_is_deterministic() {
     let a = position::train(&set, &opts).unwrap();
     let b = position::train(&set, &opts).unwrap();
     assert_eq!(position::to_json(&a.model, &a.certificate), position::to_json(&b.model, &b.certificate));
+}
+
+/// The constant-metric limit the paper names (Sect. 6): DoubleBendedLine moves away from the
+/// goal in every quadratic norm, so Eq. 8 in the original coordinates cuts the bend; the warped
+/// model follows it, with the same certificate.
+#[test]
+fn warp_lifts_the_constant_metric_limit_on_double_bended_line() {
+    let dir = lasa::ensure_lasa(&lasa::data_dir()).expect("LASA data");
+    let set = preprocess(lasa::load_shape(&dir, "DoubleBendedLine").unwrap().demos).unwrap();
+    let plain = position::train(&set, &TrainOptions { k: 8, warp_layers: 0, ..TrainOptions::default() }).unwrap();
+    let warped = position::train(&set, &TrainOptions { k: 8, ..TrainOptions::default() }).unwrap();
+    assert!(plain.model.warp.is_none());
+    assert!(warped.model.warp.is_some(), "the warp was not kept");
+    assert!(warped.certificate.ok && plain.certificate.ok);
+    let sea = |m: &position::PositionModel| evaluate(m, &set).0.iter().sum::<f64>() / set.demos.len() as f64;
+    let (sp, sw) = (sea(&plain.model), sea(&warped.model));
+    eprintln!("DoubleBendedLine: SEA {sp:.1} mm² without the warp, {sw:.1} mm² with it");
+    assert!(sw < 0.5 * sp, "warp {sw} not well below plain {sp}");
+    // the file round trip keeps the warp and the field
+    let text = position::to_json(&warped.model, &warped.certificate);
+    let (back, _) = position::from_json("mem", &text).unwrap();
+    let x = [set.goal[0] - 20.0, set.goal[1] - 5.0];
+    assert_eq!(back.velocity(&x), warped.model.velocity(&x));
 }

@@ -4,7 +4,7 @@
 
 use anyhow::Context;
 use learner::bench_lasa;
-use learner::position::TrainOptions;
+use learner::position::{Refine, TrainOptions};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -21,6 +21,14 @@ pub struct LasaArgs {
     /// Skip the SVG plots (faster).
     #[arg(long)]
     no_plots: bool,
+    /// What follows the convex step: `paper` (Eq. 23 with the SDP's M_p, the paper-faithful
+    /// model), `trajectory` (the candidate metric whose rollouts best follow the demos), or
+    /// `gradient` (the default: trajectory, then certified gradient refinement with a warp).
+    #[arg(long, default_value = "gradient", value_parser = ["paper", "trajectory", "gradient"])]
+    refine: String,
+    /// Coupling layers of the warp (`--refine gradient`; 0 = Eq. 8 in the original coordinates).
+    #[arg(long, default_value_t = TrainOptions::default().warp_layers)]
+    warp: usize,
 }
 
 pub fn run(a: LasaArgs) -> anyhow::Result<()> {
@@ -36,7 +44,12 @@ pub fn run(a: LasaArgs) -> anyhow::Result<()> {
             learner::lasa::SHAPES.join(", ")
         );
     }
-    let opts = TrainOptions { k: a.k, ..TrainOptions::default() };
+    let refine = match a.refine.as_str() {
+        "paper" => Refine::Paper,
+        "trajectory" => Refine::Trajectory,
+        _ => Refine::Gradient,
+    };
+    let opts = TrainOptions { k: a.k, refine, warp_layers: a.warp, ..TrainOptions::default() };
     let pb = indicatif::ProgressBar::new(shapes.len() as u64);
     pb.set_style(
         indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} {msg} [{elapsed}]")
