@@ -359,7 +359,7 @@ pub struct Certificate {
     pub lmi_max_eig: Vec<f64>,
     /// Smallest eigenvalue of `M_p` (must be > 0).
     pub m_p_min_eig: f64,
-    /// `max_k ‖A_k x* + b_k‖` (must be ≈ 0).
+    /// `max_k ‖A_k x* + b_k‖`, and `‖φ(x*) − x*‖` for a warped model (must be ≈ 0).
     pub equilibrium_residual: f64,
     /// Radius of the far-start ring / sphere.
     pub far_radius: f64,
@@ -415,12 +415,17 @@ pub fn certify(model: &PositionModel, radius: f64, duration: f64, n_far: usize) 
         .map(|a| max_eig(&(a.transpose() * &m + &m * a + &m * model.gamma)))
         .collect();
     let mmin = min_eig(&m);
-    let eq = model
+    let mut eq = model
         .a_mats()
         .iter()
         .zip(&model.b)
         .map(|(a, b)| (a * DVector::from_row_slice(&model.goal) + DVector::from_row_slice(b)).norm())
         .fold(0.0, f64::max);
+    // A warp must fix the goal (φ(x*) = x*); it is a diffeomorphism by construction.
+    if let Some(w) = &model.warp {
+        let g = w.apply(&model.goal);
+        eq = eq.max(g.iter().zip(&model.goal).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt());
+    }
     let far_radius = 2.0 * radius;
     let dirs = far_directions(d, n_far);
     // Horizon from the guarantee ‖x̃‖_M ≤ e^{−γt/2} ‖x̃₀‖_M, with a margin; the step resolves
@@ -1030,7 +1035,18 @@ pub fn train_gmr(set: &DemoSet, opts: &TrainOptions) -> Result<GmrModel> {
 // Model files
 
 const FORMAT: &str = "cdsp.position_model";
-const VERSION: u32 = 1;
+/// Version 1: Eq. 8 in `x`. Version 2 adds the optional warp; a file is written as version 1
+/// when the model has none, so older readers keep reading paper-faithful models, and never
+/// silently drop a warp they do not know.
+const VERSION: u32 = 2;
+
+fn file_version(model: &PositionModel) -> u32 {
+    if model.warp.is_some() {
+        VERSION
+    } else {
+        1
+    }
+}
 
 #[derive(Serialize, Deserialize)]
 struct Body {
@@ -1052,7 +1068,7 @@ struct FileRepr {
 
 /// sha256 over the canonical serialisation of model + certificate.
 pub fn content_hash(model: &PositionModel, cert: &Certificate) -> String {
-    let body = Body { format: FORMAT.into(), version: VERSION, model: model.clone(), certificate: cert.clone() };
+    let body = Body { format: FORMAT.into(), version: file_version(model), model: model.clone(), certificate: cert.clone() };
     let bytes = serde_json::to_vec(&body).expect("model serialises");
     hex::encode(Sha256::digest(&bytes))
 }
@@ -1061,7 +1077,7 @@ pub fn content_hash(model: &PositionModel, cert: &Certificate) -> String {
 pub fn to_json(model: &PositionModel, cert: &Certificate) -> String {
     let f = FileRepr {
         format: FORMAT.into(),
-        version: VERSION,
+        version: file_version(model),
         model: model.clone(),
         certificate: cert.clone(),
         sha256: content_hash(model, cert),
@@ -1077,11 +1093,14 @@ pub fn from_json(name: &str, text: &str) -> Result<(PositionModel, Certificate)>
         return Err(bf(format!("not a {FORMAT} file")));
     }
     let ver = v.get("version").and_then(|f| f.as_u64()).unwrap_or(0);
-    if ver != VERSION as u64 {
-        return Err(bf(format!("version {ver} is not supported (this build reads version {VERSION})")));
+    if ver == 0 || ver > VERSION as u64 {
+        return Err(bf(format!("version {ver} is not supported (this build reads versions 1 to {VERSION})")));
     }
     let f: FileRepr = serde_json::from_value(v).map_err(|e| bf(format!("malformed model: {e}")))?;
     let mut model = f.model;
+    if ver == 1 && model.warp.is_some() {
+        return Err(bf("a version 1 file cannot carry a warp".into()));
+    }
     let h = content_hash(&model, &f.certificate);
     if h != f.sha256 {
         return Err(bf(format!("content hash mismatch (file says {}, content is {h}): edited or corrupt", f.sha256)));

@@ -101,8 +101,8 @@ fn model_file_round_trip_and_tamper_detection() {
     let tampered = text.replacen("\"gamma\": ", "\"gamma\": 1", 1);
     let e = position::from_json("t.json", &tampered).unwrap_err().to_string();
     assert!(e.contains("hash mismatch"), "{e}");
-    let e = position::from_json("v.json", &text.replacen("\"version\": 1", "\"version\": 7", 1)).unwrap_err().to_string();
-    assert!(e.contains("version 7"), "{e}");
+    let e = position::from_json("v.json", &text.replacen("\"version\": ", "\"version\": 7", 1)).unwrap_err().to_string();
+    assert!(e.contains("is not supported"), "{e}");
     let e = position::from_json("x.json", "{}").unwrap_err().to_string();
     assert!(e.contains("x.json"), "{e}");
 }
