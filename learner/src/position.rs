@@ -846,38 +846,57 @@ pub const AUTO_K: [usize; 3] = [6, 8, 10];
 /// the training demos (candidates the data cannot support are skipped).
 pub fn train(set: &DemoSet, opts: &TrainOptions) -> Result<TrainReport> {
     if opts.k != 0 {
-        return finish(train_fixed(set, opts)?.0, set, opts);
+        let mut st = convex_stage(set, opts)?;
+        if opts.refine == Refine::Gradient {
+            gradient_stage(&mut st, opts)?;
+        }
+        return finish(st.into_uncertified(opts)?, set, opts);
     }
-    let mut best: Option<(Uncertified, f64)> = None;
+    // K is chosen on the convex-stage models; only the chosen K gets the (costlier) gradient
+    // refinement.
+    let mut best: Option<Staged> = None;
     let mut last_err = None;
-    // K is chosen on the candidate-metric models; only the chosen K gets the (costlier)
-    // gradient refinement.
-    let gradient = opts.refine == Refine::Gradient;
     for k in AUTO_K {
-        let o = TrainOptions { k, refine: if gradient { Refine::Trajectory } else { opts.refine }, ..opts.clone() };
-        match train_fixed(set, &o) {
-            Ok((r, sc)) => {
-                if best.as_ref().is_none_or(|b| sc < b.1) {
-                    best = Some((r, sc));
+        match convex_stage(set, &TrainOptions { k, ..opts.clone() }) {
+            Ok(st) => {
+                if best.as_ref().is_none_or(|b| st.score < b.score) {
+                    best = Some(st);
                 }
             }
             Err(e) => last_err = Some(e),
         }
     }
-    if gradient {
-        if let Some(b) = &best {
-            let k = b.0.model.k();
-            return finish(train_fixed(set, &TrainOptions { k, ..opts.clone() })?.0, set, opts);
-        }
-    }
     match (best, last_err) {
-        (Some(b), _) => finish(b.0, set, opts),
+        (Some(mut st), _) => {
+            let o = TrainOptions { k: st.k, ..opts.clone() };
+            if opts.refine == Refine::Gradient {
+                gradient_stage(&mut st, &o)?;
+            }
+            finish(st.into_uncertified(&o)?, set, &o)
+        }
         (None, Some(e)) => Err(e),
         (None, None) => unreachable!("AUTO_K is not empty"),
     }
 }
 
-fn train_fixed(set: &DemoSet, opts: &TrainOptions) -> Result<(Uncertified, f64)> {
+/// The state between the convex stage and the gradient stage of one K (normalised units).
+struct Staged {
+    k: usize,
+    n: Norm,
+    gmm: Gmm,
+    m: DMatrix<f64>,
+    a: Vec<DMatrix<f64>>,
+    warp: Option<Warp>,
+    cost: f64,
+    score: f64,
+    chosen: usize,
+    cost_em: f64,
+    cost_sdp: f64,
+    solves: usize,
+}
+
+/// Steps 1–4 of the module docs for `opts.k`.
+fn convex_stage(set: &DemoSet, opts: &TrainOptions) -> Result<Staged> {
     check_opts(opts)?;
     if set.dim() > 16 {
         return Err(LearnerError::InvalidSetting { what: format!("dimension {} > 16 is not supported", set.dim()) });
@@ -900,20 +919,16 @@ fn train_fixed(set: &DemoSet, opts: &TrainOptions) -> Result<(Uncertified, f64)>
     let (m0, a0) = cx.joint()?;
     let cost_sdp = cx.cost(&a0);
     let (mut best_m, mut best_a, mut best_cost, mut chosen) = (m0.clone(), a0.clone(), cost_sdp, 0usize);
-    let mut best_score = f64::NAN;
-    match opts.refine {
-        Refine::None => {}
-        Refine::Paper | Refine::Trajectory | Refine::Gradient => {
-            let a1 = cx.a_step(&m0)?;
-            let c1 = cx.cost(&a1);
-            if c1 <= best_cost {
-                best_a = a1;
-                best_cost = c1;
-            }
+    if opts.refine != Refine::None {
+        let a1 = cx.a_step(&m0)?;
+        let c1 = cx.cost(&a1);
+        if c1 <= best_cost {
+            best_a = a1;
+            best_cost = c1;
         }
     }
+    let mut best_score = trajectory_score(&norm_model(&n, &gmm, opts.gamma, &best_m, &best_a)?, &n);
     if matches!(opts.refine, Refine::Trajectory | Refine::Gradient) {
-        best_score = trajectory_score(&norm_model(&n, &gmm, opts.gamma, &best_m, &best_a)?, &n);
         for (i, mc) in metric_candidates(&m0).into_iter().enumerate() {
             let Ok(ac) = cx.a_step(&mc) else { continue };
             let model = norm_model(&n, &gmm, opts.gamma, &mc, &ac)?;
@@ -927,45 +942,51 @@ fn train_fixed(set: &DemoSet, opts: &TrainOptions) -> Result<(Uncertified, f64)>
             }
         }
     }
-    if best_score.is_nan() {
-        best_score = trajectory_score(&norm_model(&n, &gmm, opts.gamma, &best_m, &best_a)?, &n);
-    }
-    let mut gmm = gmm;
-    let mut warp = None;
-    if opts.refine == Refine::Gradient {
-        if let Some((g2, a2, w2)) = gradient_refine(&n, &gmm, opts, &best_m, &best_a) {
-            let mut model = norm_model(&n, &g2, opts.gamma, &best_m, &a2)?;
-            model.warp = w2.clone();
-            let sc = trajectory_score(&model, &n);
-            if sc < best_score {
-                best_score = sc;
-                best_cost = cx_cost_with(&n, &model);
-                gmm = g2;
-                best_a = a2;
-                warp = w2;
-            }
+    let solves = cx.solves;
+    Ok(Staged { k: opts.k, n, gmm, m: best_m, a: best_a, warp: None, cost: best_cost, score: best_score, chosen, cost_em, cost_sdp, solves })
+}
+
+/// Step 5: certified gradient refinement, kept only if the rollouts follow the demos better.
+fn gradient_stage(st: &mut Staged, opts: &TrainOptions) -> Result<()> {
+    if let Some((g2, a2, w2)) = gradient_refine(&st.n, &st.gmm, opts, &st.m, &st.a) {
+        let mut model = norm_model(&st.n, &g2, opts.gamma, &st.m, &a2)?;
+        model.warp = w2.clone();
+        model.rebuild()?;
+        let sc = trajectory_score(&model, &st.n);
+        if sc < st.score {
+            st.score = sc;
+            st.cost = cx_cost_with(&st.n, &model);
+            st.gmm = g2;
+            st.a = a2;
+            st.warp = w2;
         }
     }
-    let mut model = denormalise(&n, &gmm, opts.gamma, &best_m, &best_a)?;
-    if let Some(mut w) = warp {
-        w.centre = n.goal.clone();
-        w.scale = n.radius;
-        model.warp = Some(w);
-    }
-    let scale = (n.radius / n.duration).powi(2);
-    Ok((
-        Uncertified {
+    Ok(())
+}
+
+impl Staged {
+    /// Back to data units.
+    fn into_uncertified(self, opts: &TrainOptions) -> Result<Uncertified> {
+        let n = &self.n;
+        let mut model = denormalise(n, &self.gmm, opts.gamma, &self.m, &self.a)?;
+        if let Some(mut w) = self.warp {
+            w.centre = n.goal.clone();
+            w.scale = n.radius;
+            model.warp = Some(w);
+            model.rebuild()?;
+        }
+        let scale = (n.radius / n.duration).powi(2);
+        Ok(Uncertified {
             model,
             radius: n.radius,
             duration: n.duration,
-            cost_em: cost_em * scale,
-            cost_sdp: cost_sdp * scale,
-            cost_final: best_cost * scale,
-            chosen_candidate: chosen,
-            sdp_solves: cx.solves,
-        },
-        best_score,
-    ))
+            cost_em: self.cost_em * scale,
+            cost_sdp: self.cost_sdp * scale,
+            cost_final: self.cost * scale,
+            chosen_candidate: self.chosen,
+            sdp_solves: self.solves,
+        })
+    }
 }
 
 /// A trained model before its certificate.
