@@ -57,5 +57,7 @@ ensure_lasa() {
 
 build_release() {
   log "cargo build --release"
-  (cd "$ROOT" && cargo build --release --workspace --bins)
+  # The whole workspace, not just --bins: cdsp lab also needs target/release/liblcm_queue_shim.so
+  # (tools/lcm-queue-shim, a cdylib preloaded into lcm-logger).
+  (cd "$ROOT" && cargo build --release --workspace)
 }

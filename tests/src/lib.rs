@@ -55,23 +55,18 @@ pub fn wait_until(timeout: Duration, mut f: impl FnMut() -> bool) -> bool {
     f()
 }
 
-/// `lcm-logger` recording `url` into `path`. lcm-logger 1.3.1 leaves LCM's default queue of 30
-/// messages per subscription, so when its thread is descheduled on a busy host it drops
-/// messages; as root we run it at a high priority (nice -15) so it keeps up.
+/// `lcm-logger` recording `url` into `path`, started like `cdsp lab` starts it
+/// ([`nodes::lcm::logger::logger_command`]: the queue shim preloaded, nice -15 as root). The shim
+/// is looked up from this test binary's directory (`<target>/release/deps`), where
+/// `cargo test --release --workspace` builds it; panics with how to build it if it is missing.
 pub fn logger_command(url: &str, path: &std::path::Path) -> std::process::Command {
-    // SAFETY: geteuid has no preconditions.
-    let root = unsafe { geteuid() } == 0;
-    let mut c = if root {
-        let mut c = std::process::Command::new("nice");
-        c.args(["-n", "-15", "lcm-logger"]);
-        c
-    } else {
-        std::process::Command::new("lcm-logger")
-    };
-    c.arg(format!("--lcm-url={url}")).args(["-f", "-q"]).arg(path).stdout(std::process::Stdio::null());
-    c
+    let shim = queue_shim().unwrap_or_else(|e| panic!("{e}"));
+    nodes::lcm::logger::logger_command(url, path, &shim)
 }
 
-extern "C" {
-    fn geteuid() -> u32;
+/// The `liblcm_queue_shim.so` of the target directory this test binary was built in.
+pub fn queue_shim() -> Result<std::path::PathBuf, String> {
+    let exe = std::env::current_exe().map_err(|e| format!("locating the test binary: {e}"))?;
+    let dir = exe.parent().ok_or("the test binary has no parent directory")?;
+    nodes::lcm::logger::find_queue_shim(dir)
 }

@@ -1,9 +1,8 @@
 //! Lockstep simulated time across processes over udpm: a clock-owning master and two followers
 //! that also talk to each other. Two runs give the same sequence of payloads on every channel.
-//! The comparison uses a recorder that is itself a lockstep follower (so it never falls behind):
-//! `lcm-logger` 1.3.1 keeps LCM's default 30-message queue and drops messages when descheduled
-//! on a busy 2-core host, which would make the comparison flaky for reasons that are not ours.
-//! `lcm-logger` interoperability is tested in `logs.rs`. Ports: 7821, 7822.
+//! The comparison uses a recorder that is itself a lockstep follower (so it never falls behind).
+//! `lcm-logger` interoperability is tested in `logs.rs`, its queue (which unpatched keeps LCM's
+//! default of 30 messages and drops when descheduled) in `lcm_logger_queue.rs`. Ports: 7821, 7822.
 
 use integration_tests::{udpm_url, wait_until, ChildGuard};
 use nodes::lcm::Lcm;

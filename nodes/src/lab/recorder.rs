@@ -1,10 +1,12 @@
 //! The session recorder: a node that writes every lab channel into an LCM log.
 //!
-//! `lcm-logger` 1.3.1 keeps LCM's default queue of 30 messages per subscription and drops
-//! messages when its thread is descheduled on a busy host, so a lockstep session recorded by it
-//! alone can miss messages. The recorder is a lockstep follower like any node: the driver waits
-//! for it every tick, so it never falls behind and never drops; and it stamps each event with
-//! the simulated time it was delivered at, so two runs of a session give identical logs.
+//! `lcm-logger` 1.3.1 keeps LCM's default queue of 30 messages per subscription and, unpatched,
+//! drops messages when its thread is descheduled on a busy host (`cdsp lab` preloads the queue
+//! shim into it to prevent that, see [`crate::lcm::logger`]), and it stamps events with wall-clock
+//! receive times. The recorder is a lockstep follower like any node: the driver waits for it
+//! every tick, so it never falls behind and never drops; and it stamps each event with the
+//! simulated time it was delivered at, so two runs of a session give identical logs, timestamps
+//! included.
 
 use super::channels as ch;
 use crate::lcm::eventlog::{EventLog, LogEvent};

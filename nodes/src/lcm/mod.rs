@@ -3,7 +3,8 @@
 //! What it gives: create an instance from a provider URL (`udpm://`, `memq://`, `file://`),
 //! publish, subscribe to one channel (the name is regex-escaped, since LCM matches channels as
 //! regular expressions) or to a pattern, handle with a timeout, and the file descriptor for
-//! polling. The event-log API lives in [`eventlog`].
+//! polling. The event-log API lives in [`eventlog`]; starting `lcm-logger` so that it does not drop
+//! messages, in [`logger`].
 //!
 //! ```no_run
 //! use nodes::lcm::Lcm;
@@ -26,6 +27,7 @@
 //! - `lcm_create` returning NULL is an error with a hint, never a silent fallback to another URL.
 
 pub mod eventlog;
+pub mod logger;
 
 use std::collections::BTreeMap;
 use std::ffi::{c_char, c_void, CStr, CString};

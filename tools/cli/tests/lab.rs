@@ -1,7 +1,10 @@
 //! `cdsp lab` end to end over udpm: every node its own process, `lcm-logger` recording, a reduced
 //! session (one task, few demos and trials). Two runs with the same seed must write the same
-//! report (wall-clock fields aside) and the same sequence of messages on every channel of
-//! the session log (payloads compared, not receive times). Ports: 7851, 7852.
+//! report (wall-clock fields aside) and the same sequence of messages on every channel of both
+//! session logs, lcm-logger's `session.lcmlog` and the lockstep recorder's
+//! `session.recorded.lcmlog` (payloads compared, not receive times). Needs
+//! `liblcm_queue_shim.so` in the target directory (`cargo test --workspace` builds it, and so
+//! does this package's dev-dependency on `lcm-queue-shim`). Ports: 7851, 7852.
 
 use lcmtypes::LcmMessage;
 use nodes::lcm::eventlog::EventLog;
@@ -21,14 +24,30 @@ fn lab(out: &Path, port: u16) -> serde_json::Value {
     r
 }
 
-fn channels(log: &Path) -> BTreeMap<String, Vec<Vec<u8>>> {
+/// Every channel's payloads in `out/log`, with the run's own directory `out` masked out (the
+/// session recorder's heartbeat says where it writes: `.../a/...` in one run, `.../b/...` in the
+/// other).
+fn channels(out: &Path, log: &str) -> BTreeMap<String, Vec<Vec<u8>>> {
+    let dir = out.display().to_string().into_bytes();
+    let mask = |mut d: Vec<u8>| {
+        let mut i = 0;
+        while i + dir.len() <= d.len() {
+            if d[i..i + dir.len()] == dir[..] {
+                d[i..i + dir.len()].fill(b'#');
+                i += dir.len();
+            } else {
+                i += 1;
+            }
+        }
+        d
+    };
     let mut m: BTreeMap<String, Vec<Vec<u8>>> = BTreeMap::new();
-    for e in EventLog::open(log).unwrap().read_all().unwrap() {
+    for e in EventLog::open(out.join(log)).unwrap().read_all().unwrap() {
         // Start-up handshakes depend on process start timing; everything from tick 0 on counts.
         let skip = matches!(e.channel.as_str(), "SIM_ACK" | "LAB_LOGGER_PROBE" | "LCM_SELF_TEST")
             || (e.channel == "SIM_CLOCK" && lcmtypes::cdsp::SimClock::decode(&e.data).map(|c| c.tick < 0).unwrap_or(true));
         if !skip {
-            m.entry(e.channel).or_default().push(e.data);
+            m.entry(e.channel).or_default().push(mask(e.data));
         }
     }
     m
@@ -45,19 +64,22 @@ fn reduced_lab_session_is_deterministic_and_succeeds() {
     assert_eq!(t["trials"], 2);
     assert_eq!(t["successes"], 2, "{t}");
     assert!(t["model_hash"].as_str().unwrap().len() == 64);
-    // The lockstep recorder's logs must match exactly; lcm-logger's may miss messages on a busy
-    // host (see nodes::lab::recorder), so of those we check that they exist and decode.
-    let (ca, cb) = (channels(&a.join("session.recorded.lcmlog")), channels(&b.join("session.recorded.lcmlog")));
-    let logged = channels(&a.join("session.lcmlog"));
-    assert!(logged.get("ENDPOINT_STATE").is_some_and(|v| v.len() > 1000), "lcm-logger recorded the session");
-    for ch in ["JOINT_STATE", "ENDPOINT_STATE", "POSE_COMMAND", "DEMONSTRATION", "POSE_MODEL", "PLAN_STATUS", "HEARTBEAT_BAXTER_DRIVER"] {
-        assert!(ca.get(ch).is_some_and(|v| !v.is_empty()), "{ch} missing from the session log");
-    }
-    assert_eq!(ca.keys().collect::<Vec<_>>(), cb.keys().collect::<Vec<_>>());
-    for (ch, va) in &ca {
-        let vb = &cb[ch];
-        let first = va.iter().zip(vb).position(|(x, y)| x != y);
-        assert!(va.len() == vb.len() && first.is_none(), "{ch}: {} vs {} messages, first difference at {first:?}", va.len(), vb.len());
+    // Both logs must match exactly between the runs: lcm-logger's (session.lcmlog: every message
+    // it received, the queue shim preloaded so it drops none) and the lockstep recorder's.
+    for log in ["session.lcmlog", "session.recorded.lcmlog"] {
+        let (ca, cb) = (channels(&a, log), channels(&b, log));
+        let total = |c: &BTreeMap<String, Vec<Vec<u8>>>| c.values().map(Vec::len).sum::<usize>();
+        eprintln!("{log}: {} messages on {} channels in run a, {} in run b", total(&ca), ca.len(), total(&cb));
+        assert!(ca.get("ENDPOINT_STATE").is_some_and(|v| v.len() > 1000), "{log}: the session was not recorded");
+        for ch in ["JOINT_STATE", "ENDPOINT_STATE", "POSE_COMMAND", "DEMONSTRATION", "POSE_MODEL", "PLAN_STATUS", "HEARTBEAT_BAXTER_DRIVER"] {
+            assert!(ca.get(ch).is_some_and(|v| !v.is_empty()), "{log}: {ch} missing");
+        }
+        assert_eq!(ca.keys().collect::<Vec<_>>(), cb.keys().collect::<Vec<_>>(), "{log}: channels");
+        for (ch, va) in &ca {
+            let vb = &cb[ch];
+            let first = va.iter().zip(vb).position(|(x, y)| x != y);
+            assert!(va.len() == vb.len() && first.is_none(), "{log}, {ch}: {} vs {} messages, first difference at {first:?}", va.len(), vb.len());
+        }
     }
     for f in ["report.md", "plots/wire-insertion_3d.svg", "plots/wire-insertion_quaternion.svg", "models/wire-insertion.json"] {
         assert!(a.join(f).exists(), "{f} not written");

@@ -4,13 +4,19 @@
 //! every channel with `lcm-logger` into `DIR/session.lcmlog`, and lets the simulated demonstrator
 //! run the session: demonstrations, training, then the trials of each task. By default the driver
 //! owns a lockstep simulated clock (as fast as the machine runs, deterministic); `--realtime`
-//! runs every node live against the wall clock (watch it with `lcm-spy`). With `--record` a session
-//! recorder node also writes every lab channel into `DIR/session.recorded.lcmlog` in lockstep:
-//! `lcm-logger` 1.3.1 can drop messages on a busy host (it keeps LCM's default 30-message queue),
-//! the recorder cannot (the driver waits for it every tick). Afterwards it writes
-//! `DIR/report.json`, `DIR/report.md` and, per task, `DIR/plots/<task>_3d.svg` (demonstrations
-//! against reproductions, the paper's Fig. 10) and `DIR/plots/<task>_quaternion.svg` (Fig. 11).
-//! Node logs go to `DIR/logs/<node>.log`.
+//! runs every node live against the wall clock (watch it with `lcm-spy`).
+//!
+//! `lcm-logger` 1.3.1 keeps LCM's default 30-message subscription queue, so on a busy host it
+//! used to drop messages whenever it was descheduled (5–40 of ~4,000 in some runs). It is started
+//! with `liblcm_queue_shim.so` (crate `tools/lcm-queue-shim`, built next to `cdsp`) preloaded,
+//! which raises that queue to 2^20 messages, and as root at nice −15
+//! (`nodes::lcm::logger::logger_command`); without the shim `cdsp lab` refuses to start. So
+//! `session.lcmlog` holds every message, and in lockstep two runs of one seed log the same
+//! payloads on every channel. With `--record` a lockstep session recorder node also writes every
+//! lab channel into `DIR/session.recorded.lcmlog`, stamped with simulated time (the driver waits
+//! for it every tick). Afterwards it writes `DIR/report.json`, `DIR/report.md` and, per task,
+//! `DIR/plots/<task>_3d.svg` (demonstrations against reproductions, the paper's Fig. 10) and
+//! `DIR/plots/<task>_quaternion.svg` (Fig. 11). Node logs go to `DIR/logs/<node>.log`.
 
 use anyhow::{bail, Context as _};
 use lcmtypes::{cdsp, LcmMessage};
@@ -50,8 +56,8 @@ pub struct LabArgs {
     /// Move the goal 3 cm this many seconds into every trial (reactivity).
     #[arg(long)]
     pub goal_change_at: Option<f64>,
-    /// Also run the lockstep session recorder (DIR/session.recorded.lcmlog: complete and
-    /// deterministic, unlike lcm-logger's on a busy host; costs about a third more wall time).
+    /// Also run the lockstep session recorder (DIR/session.recorded.lcmlog, stamped with simulated
+    /// time; costs about a third more wall time).
     #[arg(long)]
     pub record: bool,
 }
@@ -84,7 +90,7 @@ impl Drop for Proc {
 fn spawn(bin_dir: &Path, name: &str, args: &[String], logs: &Path) -> anyhow::Result<Proc> {
     let exe = bin_dir.join(name);
     if !exe.exists() {
-        bail!("node binary {} is missing: build it with `cargo build --release --workspace --bins` (tools/lab does)", exe.display());
+        bail!("node binary {} is missing: build it with `cargo build --release --workspace` (tools/lab does)", exe.display());
     }
     let log = std::fs::File::create(logs.join(format!("{name}.log")))?;
     let child = Command::new(&exe)
@@ -132,24 +138,13 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
         if a.realtime { "live (wall clock)" } else { "lockstep simulated time" }
     );
 
-    // 1. The logger first, and wait until it records.
+    // 1. The logger first, and wait until it records. lcm-logger 1.3.1 keeps LCM's default
+    // 30-message subscription queue and would drop messages whenever it is descheduled; the
+    // preloaded queue shim raises it (nodes::lcm::logger). Without the shim we refuse to start.
     let log_path = out.join("session.lcmlog");
     let _ = std::fs::remove_file(&log_path);
-    // lcm-logger 1.3.1 keeps LCM's default 30-message queue and drops messages when it is
-    // descheduled; as root, give it a high priority so it keeps up with a lockstep session.
-    // SAFETY: geteuid has no preconditions.
-    let mut logger = if unsafe { libc::geteuid() } == 0 {
-        let mut c = Command::new("nice");
-        c.args(["-n", "-15", "lcm-logger"]);
-        c
-    } else {
-        Command::new("lcm-logger")
-    };
-    let logger = logger
-        .arg(format!("--lcm-url={url}"))
-        .args(["-f", "-q"])
-        .arg(&log_path)
-        .stdout(Stdio::null())
+    let shim = nodes::lcm::logger::find_queue_shim(&bin_dir).map_err(anyhow::Error::msg)?;
+    let logger = nodes::lcm::logger::logger_command(&url, &log_path, &shim)
         .spawn()
         .context("starting lcm-logger (apt-get install liblcm-bin; tools/lab installs it)")?;
     let mut logger = Proc { name: "lcm-logger".into(), child: logger };
