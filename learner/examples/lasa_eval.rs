@@ -16,6 +16,8 @@ fn main() {
             "--k" => o.k = v.parse().expect("--k N"),
             "--gamma" => o.gamma = v.parse().expect("--gamma G"),
             "--warp" => o.warp_layers = v.parse().expect("--warp LAYERS"),
+            "--iters" => o.gradient_iterations = v.parse().expect("--iters N"),
+            "--em-restarts" => o.em_restarts = v.parse().expect("--em-restarts N"),
             "--bumps" => o.warp_bumps = v.parse().expect("--bumps N"),
             "--refine" => o.refine = match v.as_str() { "none" => Refine::None, "paper" => Refine::Paper, "traj" | "trajectory" => Refine::Trajectory, _ => Refine::Gradient },
             "--shapes" => shapes = v.split(',').map(String::from).collect(),
