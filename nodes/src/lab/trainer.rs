@@ -2,7 +2,8 @@
 //!
 //! Collects `DEMONSTRATION`s per task (and reloads persisted ones from the dataset directory at
 //! start). On a `TRAIN_REQUEST` it answers `TRAIN_STATUS` TRAINING at once, trains on its next
-//! tick (position and orientation CDSP models, Algorithm 1 steps 3–8, via `learner::pose`), then
+//! tick (position and orientation CDSP models, Algorithm 1 steps 3–8, via `learner::pose`; the
+//! position model with the metric search, `Refine::Trajectory`), then
 //! persists the model atomically (`<models>/<task>.json`) and publishes `POSE_MODEL` and
 //! `TRAIN_STATUS` DONE with the model's content hash. A model whose certificate fails is never
 //! published: the status is FAILED with the reason. Too few demonstrations, an unknown task or a
@@ -73,6 +74,11 @@ impl Trainer {
             })
             .collect();
         let mut opts = PoseOptions::default();
+        // The metric-search model (`Refine::Trajectory`), not the learner's default gradient +
+        // warp: in the default lab session the gradient-refined block-assembly model took two
+        // trials into the wrist-roll limit region where they timed out (48/50), the metric-search
+        // model none (50/50; docs/lab.md). Both are certified the same way.
+        opts.position.refine = learner::position::Refine::Trajectory;
         if req.k_position > 0 {
             opts.position.k = req.k_position as usize;
         }
