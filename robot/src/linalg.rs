@@ -2,9 +2,9 @@
 //! squares, solved by an unrolled Cholesky factorisation on stack arrays (nalgebra's generic
 //! decomposition costs several times more at this size).
 //!
-//! ```ignore
+//! ```text
 //! // (crate-internal) h = JᵀJ + λI, g = Jᵀe  →  Δq
-//! let dq = robot::linalg::solve_normal(&jac, &e, 1e-3, &[false; 7]);
+//! let dq = solve_normal(&jac, &e, 6, 1e-3, &[false; 7]); // Option<[f64; 7]>: None if not PD
 //! ```
 
 use crate::model::{Jacobian, DOF};
