@@ -26,7 +26,7 @@
 
 use super::{Node, NodeHost, NodeStats, Outgoing};
 use crate::lcm::{Lcm, LcmError, ReceivedMessage};
-use crossbeam_channel::{Receiver, RecvTimeoutError};
+use crossbeam_channel::Receiver;
 use lcmtypes::cdsp::{SimAck, SimClock};
 use lcmtypes::LcmMessage;
 use std::collections::BTreeSet;
@@ -257,6 +257,39 @@ pub fn spawn_receiver(
     Ok((rx, handle))
 }
 
+/// Subscribes `channels` on `lcm`, forwarding every message into the returned receiver; the
+/// caller's own thread dispatches with [`next_message`]. The lockstep executors do this instead
+/// of [`spawn_receiver`]: a receive thread of ours adds a second wake-up (and a context switch)
+/// to every datagram on top of LCM's own receive thread, and in lockstep every node is woken by
+/// every datagram of the session.
+fn subscribe_into(lcm: &Lcm, channels: &[String]) -> Result<Receiver<ReceivedMessage>, LcmError> {
+    let (tx, rx) = crossbeam_channel::unbounded();
+    for ch in channels {
+        let tx = tx.clone();
+        lcm.subscribe(ch, move |m| {
+            let _ = tx.send(m.clone());
+        })?;
+    }
+    Ok(rx)
+}
+
+/// The next message for the subscriptions of [`subscribe_into`], handling LCM on this thread for
+/// at most `timeout`; `None` when nothing came.
+fn next_message(lcm: &Lcm, rx: &Receiver<ReceivedMessage>, timeout: Duration) -> Result<Option<ReceivedMessage>, LcmError> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Ok(m) = rx.try_recv() {
+            return Ok(Some(m));
+        }
+        let now = Instant::now();
+        if now >= deadline {
+            return Ok(None);
+        }
+        // At least 1 ms: LCM's timeout has millisecond resolution and 0 would spin.
+        lcm.handle_timeout((deadline - now).max(Duration::from_millis(1)))?;
+    }
+}
+
 fn publish_all(lcm: &Lcm, out: &[Outgoing]) -> Result<(), LcmError> {
     for o in out {
         lcm.publish(&o.channel, &o.data)?;
@@ -287,14 +320,10 @@ pub fn run_follower_host<N: Node>(host: NodeHost<N>, lcm: Arc<Lcm>, stop: Arc<At
     let mut channels = host.node().subscriptions();
     channels.push(SIM_CLOCK_CHANNEL.to_owned());
     let mut f = Follower::new(host);
-    let (rx, recv) = spawn_receiver(lcm.clone(), &channels, stop.clone())?;
+    let rx = subscribe_into(&lcm, &channels)?;
     let result = (|| {
         while !stop.load(Ordering::Relaxed) && !f.ended() {
-            let m = match rx.recv_timeout(Duration::from_millis(100)) {
-                Ok(m) => m,
-                Err(RecvTimeoutError::Timeout) => continue,
-                Err(RecvTimeoutError::Disconnected) => break,
-            };
+            let Some(m) = next_message(&lcm, &rx, Duration::from_millis(100))? else { continue };
             if m.channel == SIM_CLOCK_CHANNEL {
                 let tick = SimClock::decode(&m.data).map(|c| (c.tick, c.utime)).ok();
                 let step = f.on_clock(&m.data);
@@ -315,7 +344,6 @@ pub fn run_follower_host<N: Node>(host: NodeHost<N>, lcm: Arc<Lcm>, stop: Arc<At
         Ok(())
     })();
     stop.store(true, Ordering::Relaxed);
-    let _ = recv.join();
     result.map(|()| f.host().stats())
 }
 
@@ -357,7 +385,7 @@ pub fn run_master_host<N: Node>(
     let mut channels = host.node().subscriptions();
     channels.push(SIM_ACK_CHANNEL.to_owned());
     let mut m = Master::new(host, followers, opts.start_utime, opts.dt);
-    let (rx, recv) = spawn_receiver(lcm.clone(), &channels, stop.clone())?;
+    let rx = subscribe_into(&lcm, &channels)?;
     let wall0 = Instant::now();
     let result = (|| -> Result<(), LockstepError> {
         // Barrier: repeat the warm-up clock until everyone is listening.
@@ -366,7 +394,7 @@ pub fn run_master_host<N: Node>(
         while !m.all_acked() {
             lcm.publish(&w.channel, &w.data)?;
             let until = Instant::now() + Duration::from_millis(50);
-            while let Ok(msg) = rx.recv_deadline(until) {
+            while let Some(msg) = next_message(&lcm, &rx, until.saturating_duration_since(Instant::now()))? {
                 m.on_message(&msg.channel, &msg.data);
             }
             if Instant::now() > deadline {
@@ -387,9 +415,9 @@ pub fn run_master_host<N: Node>(
             publish_all(&lcm, &out)?;
             let deadline = Instant::now() + opts.ack_timeout;
             while !m.all_acked() {
-                match rx.recv_deadline(deadline) {
-                    Ok(msg) => m.on_message(&msg.channel, &msg.data),
-                    Err(_) => {
+                match next_message(&lcm, &rx, deadline.saturating_duration_since(Instant::now()))? {
+                    Some(msg) => m.on_message(&msg.channel, &msg.data),
+                    None => {
                         return Err(LockstepError::AckTimeout { tick: m.tick(), missing: m.missing(), timeout: opts.ack_timeout })
                     }
                 }
@@ -403,7 +431,6 @@ pub fn run_master_host<N: Node>(
         let _ = lcm.publish(&e.channel, &e.data);
     }
     stop.store(true, Ordering::Relaxed);
-    let _ = recv.join();
     result.map(|()| m.host().stats())
 }
 
