@@ -36,6 +36,12 @@ enum Command {
 }
 
 fn main() -> anyhow::Result<()> {
+    // Die quietly on a closed pipe (`cdsp log cat … | head`), as Unix tools do, instead of
+    // panicking in println!.
+    // SAFETY: called before any thread starts; SIG_DFL is always a valid disposition.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = Cli::parse();
     match cli.command {
         Command::Lcm(c) => cmd::lcm::run(c),
