@@ -95,8 +95,14 @@ fn burst_through_logger(port: u16, with_shim: bool, dir: &Path) -> Outcome {
     }
     std::thread::sleep(Duration::from_secs(1).saturating_sub(t0.elapsed()));
     signal(&logger, SIGCONT);
+    // The rest in bursts of 250 (each far more than LCM's 30-message queue) with 3 ms between
+    // them: flat out, the publisher outran the logger's receive thread on a slow host and the
+    // kernel dropped datagrams, which hides what this test is about.
     for i in while_stopped()..BURST {
         lcm.publish(CHANNEL, &payload(i)).unwrap();
+        if i % 250 == 249 {
+            std::thread::sleep(Duration::from_millis(3));
+        }
     }
     let seconds = t0.elapsed().as_secs_f64();
     // Let it drain and flush (it flushes every 100 ms), then read the socket's drop counter

@@ -5,10 +5,8 @@
 //! change it, so whenever its main thread is descheduled on a busy host LCM's receive thread
 //! drops what does not fit. We preload `liblcm_queue_shim.so` (crate `tools/lcm-queue-shim`),
 //! which wraps `lcm_subscribe` and gives the subscription a queue of 2^20 messages (the same
-//! capacity [`super::Lcm`] sets on our own subscriptions). As root, the logger runs at nice 10:
-//! with that queue it may fall behind and catch up without losing anything, and the lockstep
-//! chain of nodes it records gets the CPU first (the default lab session ran 14 % faster than
-//! at nice −15, with the same messages logged).
+//! capacity [`super::Lcm`] sets on our own subscriptions). As root, the logger also runs at
+//! nice −15, so it keeps up instead of queueing.
 //!
 //! ```no_run
 //! # use std::path::Path;
@@ -51,13 +49,13 @@ pub fn find_queue_shim(dir: &Path) -> Result<PathBuf, String> {
 
 /// `lcm-logger` recording `url` into `path` (overwriting it, quiet, stdout discarded), with
 /// `shim` (from [`find_queue_shim`]) preloaded ahead of any `LD_PRELOAD` already set, and as
-/// root at nice 10. The caller spawns it and stops it with SIGINT (which flushes the log).
+/// root at nice −15. The caller spawns it and stops it with SIGINT (which flushes the log).
 pub fn logger_command(url: &str, path: &Path, shim: &Path) -> Command {
     // SAFETY: geteuid has no preconditions.
     let root = unsafe { libc::geteuid() } == 0;
     let mut c = if root {
         let mut c = Command::new("nice");
-        c.args(["-n", "10", "lcm-logger"]);
+        c.args(["-n", "-15", "lcm-logger"]);
         c
     } else {
         Command::new("lcm-logger")
