@@ -238,13 +238,7 @@ pub fn spawn_receiver(
     channels: &[String],
     stop: Arc<AtomicBool>,
 ) -> Result<(Receiver<ReceivedMessage>, std::thread::JoinHandle<Result<(), LcmError>>), LcmError> {
-    let (tx, rx) = crossbeam_channel::unbounded();
-    for ch in channels {
-        let tx = tx.clone();
-        lcm.subscribe(ch, move |m| {
-            let _ = tx.send(m.clone());
-        })?;
-    }
+    let rx = subscribe_into(&lcm, channels)?;
     let handle = std::thread::Builder::new()
         .name("lcm-recv".into())
         .spawn(move || {
