@@ -1,6 +1,6 @@
 //! The LASA benchmark without the CLI (same library call as `cdsp bench lasa`), for
 //! development and when the `cdsp` binary is not buildable:
-//! `cargo run --release -p learner --example lasa_eval -- [--k N] [--gamma G] [--refine none|paper|traj|grad] [--warp LAYERS] [--shapes A,B] [--out DIR] [--no-plots]`
+//! `cargo run --release -p learner --example lasa_eval -- [--k N] [--gamma G] [--refine none|paper|traj|grad] [--warp LAYERS] [--bumps N] [--iters N] [--em-restarts N] [--shapes A,B] [--out DIR] [--no-plots]`
 use learner::{bench_lasa, lasa, position::{Refine, TrainOptions}};
 
 fn main() {

@@ -2,12 +2,12 @@
 //!
 //! The logger is frozen with SIGSTOP for about a second while Rust publishes into it; the
 //! datagrams wait in its socket buffer. On SIGCONT its LCM receive thread drains that backlog
-//! (and the rest of the burst) faster than its main thread takes messages off the subscription
-//! queue. With LCM's default capacity of 30 the receive thread then drops; with the shim
-//! preloaded the log must hold every message, in order. The same burst without the shim is run
-//! too, as evidence that the test exercises the queue: it must lose messages beyond the kernel's
-//! own drops (on this 2-core machine it lost 6,386–19,749 of the 20,000; how many depends on
-//! scheduling). Kernel socket-buffer drops (`/proc/net/udp`) are counted separately, so a
+//! (and the rest of the burst, sent in bursts of 250) faster than its main thread takes messages
+//! off the subscription queue. With LCM's default capacity of 30 the receive thread then drops;
+//! with the shim preloaded the log must hold every message, in order. The same burst without the
+//! shim is run too, as evidence that the test exercises the queue: it must lose messages beyond
+//! the kernel's own drops (on the 2-core machines here it lost 6,386–19,749 and 9,754–13,707 of
+//! the 20,000; how many depends on scheduling). Kernel socket-buffer drops (`/proc/net/udp`) are counted separately, so a
 //! failure says whose drop it was. Ports: 7861, 7862.
 
 use integration_tests::{queue_shim, udpm_url, wait_until, ChildGuard};
