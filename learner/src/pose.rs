@@ -132,9 +132,16 @@ pub fn train(demos: &[PoseDemo], opts: &PoseOptions) -> Result<PoseFit> {
     }
     let set = preprocess(raw)?;
     warnings.extend(set.warnings.iter().cloned());
-    let pos = position::train(&set, &opts.position)?;
+    // The two learners are independent (Algorithm 1 steps 3–5 and 6–8): run them side by side.
+    // Each is deterministic on its own, so the result does not depend on the scheduling.
+    let (pos, ori) = std::thread::scope(|s| {
+        let ori = s.spawn(|| orientation::train(&odemos, &opts.orientation));
+        let pos = position::train(&set, &opts.position);
+        (pos, ori.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+    });
+    let pos = pos?;
     warnings.extend(pos.warnings.iter().cloned());
-    let ori = orientation::train(&odemos, &opts.orientation)?;
+    let ori = ori?;
     Ok(PoseFit {
         model: PoseModel {
             position: pos.model,

@@ -11,7 +11,7 @@
 
 use crate::lcm::Lcm;
 use crate::runtime::live::{run_live_host, LiveOptions};
-use crate::runtime::lockstep::{run_follower_host, run_master_host, MasterOptions};
+use crate::runtime::lockstep::{ack_url_for, run_follower_host, run_master_host, AckPath, FollowerHooks, MasterOptions};
 use crate::runtime::{Node, NodeHost, NodeStats};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -45,11 +45,17 @@ pub struct ShellOptions {
     pub record_outputs: Option<PathBuf>,
     /// Lockstep master: give up when a follower is silent this long.
     pub ack_timeout: Duration,
+    /// Lockstep: the URL the followers' acks travel on. `None`: the session URL's port + 1 for
+    /// udpm ([`ack_url_for`]), the session URL itself for other providers. `Some("")`: the
+    /// session URL (the shared path). Master and followers must agree.
+    pub ack_url: Option<String>,
+    /// Lockstep follower: keep the latest heartbeat status in this file.
+    pub status_file: Option<PathBuf>,
 }
 
 impl Default for ShellOptions {
     fn default() -> Self {
-        Self { url: String::new(), seed: 1, mode: Mode::Live, heartbeat_us: 1_000_000, record_inputs: None, record_outputs: None, ack_timeout: Duration::from_secs(120) }
+        Self { url: String::new(), seed: 1, mode: Mode::Live, heartbeat_us: 1_000_000, record_inputs: None, record_outputs: None, ack_timeout: Duration::from_secs(120), ack_url: None, status_file: None }
     }
 }
 
@@ -85,15 +91,29 @@ pub fn run<N: Node>(node: N, opts: &ShellOptions) -> Result<NodeStats, String> {
     let lcm = Arc::new(Lcm::new(&url).map_err(|e| e.to_string())?);
     let name = node.name().to_owned();
     let host = NodeHost::new(node, opts.seed).with_heartbeat(opts.heartbeat_us);
+    let acks = || -> Result<AckPath, String> {
+        let ack_url = match &opts.ack_url {
+            Some(u) if u.is_empty() => None,
+            Some(u) => Some(u.clone()),
+            None => ack_url_for(&url),
+        };
+        match ack_url {
+            None => Ok(AckPath::Shared),
+            Some(u) => Ok(AckPath::Separate(Arc::new(Lcm::new(&u).map_err(|e| format!("ack URL {u}: {e}"))?))),
+        }
+    };
     let r = match &opts.mode {
         Mode::Live => {
             let lo = LiveOptions { url: url.clone(), seed: opts.seed, run_for: None, record_inputs: opts.record_inputs.clone(), record_outputs: opts.record_outputs.clone() };
             run_live_host(host, &lo, lcm, stop).map_err(|e| e.to_string())
         }
-        Mode::Follower => run_follower_host(host, lcm, stop).map_err(|e| e.to_string()),
+        Mode::Follower => {
+            let hooks = FollowerHooks { status_file: opts.status_file.clone() };
+            run_follower_host(host, lcm, &acks()?, &hooks, stop).map_err(|e| e.to_string())
+        }
         Mode::Master { followers, max_ticks, realtime } => {
             let mo = MasterOptions { start_utime: 0, dt: 10_000, max_ticks: *max_ticks, ack_timeout: opts.ack_timeout, realtime: *realtime };
-            run_master_host(host, followers.clone(), lcm, &mo, stop).map_err(|e| e.to_string())
+            run_master_host(host, followers.clone(), lcm, &acks()?, &mo, stop).map_err(|e| e.to_string())
         }
     };
     match &r {

@@ -10,6 +10,19 @@
 //!    fires its timers due by `t`, publishes its outputs, then `sim_ack_t { tick: n, node }`.
 //! 3. The master waits until every expected follower acknowledged tick `n`, then goes to `n + 1`.
 //!
+//! Acknowledgements travel one of two ways ([`AckPath`]). [`AckPath::Shared`]: on the session's
+//! own LCM, after the follower's outputs. [`AckPath::Separate`]: on a second LCM (by default the
+//! session's port + 1, [`ack_url_for`]) that only the master listens to. Every datagram of a
+//! session wakes every process on it, and half of a lab session's datagrams are acks (four
+//! followers, one clock), so keeping them off the session URL halves the kernel's fan-out. The
+//! master then also counts every message that reaches it on the session URL (it subscribes to
+//! all channels; its own come back by multicast loop-back) and starts tick `n + 1` only when
+//! that count has reached its own publications plus the `num_published` of every ack: the batch
+//! is complete by count instead of by the ack's position in the same socket queue. A lost
+//! datagram therefore stops the session with [`LockstepError::Lost`] instead of silently changing
+//! it. `lcm-logger` on the session URL does not see the acks; record the ack URL with a second
+//! logger to watch them.
+//!
 //! Why this is deterministic across processes: on one host, a multicast datagram is queued on
 //! every receiving socket inside the sender's `sendmsg`, so anything a follower published before
 //! its ack is queued at every other node before the master even sees the ack, hence before the
@@ -30,6 +43,7 @@ use crossbeam_channel::Receiver;
 use lcmtypes::cdsp::{SimAck, SimClock};
 use lcmtypes::LcmMessage;
 use std::collections::BTreeSet;
+use std::os::fd::RawFd;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -138,6 +152,11 @@ pub struct Master<N: Node> {
     tick: i64,
     dt: i64,
     start: i64,
+    /// Counting mode ([`AckPath::Separate`]): messages seen on the session URL since tick 0 …
+    received: u64,
+    /// … and how many the master and the acks of its followers say were published there.
+    expected: u64,
+    counting: bool,
 }
 
 impl<N: Node> Master<N> {
@@ -153,7 +172,22 @@ impl<N: Node> Master<N> {
             tick: WARMUP_TICK,
             dt: dt.max(1),
             start,
+            received: 0,
+            expected: 0,
+            counting: false,
         }
+    }
+    /// Acks come on their own path ([`AckPath::Separate`]): count every message of the session
+    /// URL through [`Master::on_message`], acks through [`Master::on_ack`], and complete a tick
+    /// only when the count is reached.
+    pub fn with_counting(mut self) -> Self {
+        self.counting = true;
+        self
+    }
+    /// Counting mode: (messages received on the session URL, messages published there) since
+    /// tick 0.
+    pub fn counts(&self) -> (u64, u64) {
+        (self.received, self.expected)
     }
     /// The host.
     pub fn host(&self) -> &NodeHost<N> {
@@ -187,26 +221,54 @@ impl<N: Node> Master<N> {
     pub fn all_acked(&self) -> bool {
         self.followers.is_subset(&self.acked)
     }
+    /// Whether the current tick is complete: every follower acknowledged it and (counting mode)
+    /// every message published for it has arrived.
+    pub fn tick_complete(&self) -> bool {
+        self.all_acked() && (!self.counting || self.received >= self.expected)
+    }
 
-    /// Feeds one received message: acks for the current tick are counted, subscribed messages
-    /// buffered for the next tick.
+    /// Feeds one message received on the session URL: subscribed messages are buffered for the
+    /// next tick; acks (shared path) are recorded; in counting mode every message is counted and
+    /// acks here are ignored (they belong on the ack path).
     pub fn on_message(&mut self, channel: &str, data: &[u8]) {
-        if channel == SIM_ACK_CHANNEL {
-            match SimAck::decode(data) {
-                Ok(a) if a.tick == self.tick => {
-                    self.acked.insert(a.node);
-                }
-                Ok(_) => {}
-                Err(e) => tracing::warn!("bad sim ack message: {e}"),
+        if self.counting {
+            // A follower acking on the session URL is misconfigured; its acks are in no count.
+            if channel == SIM_ACK_CHANNEL {
+                return;
             }
-        } else if self.subs.contains(channel) {
+            self.received += 1;
+        } else if channel == SIM_ACK_CHANNEL {
+            self.on_ack(data);
+            return;
+        }
+        if self.subs.contains(channel) {
             self.buffer.push((channel.to_owned(), data.to_vec()));
+        }
+    }
+
+    /// Feeds one acknowledgement. The first ack of a node for the current tick counts (and, in
+    /// counting mode, adds what it says it published); others are ignored.
+    pub fn on_ack(&mut self, data: &[u8]) {
+        match SimAck::decode(data) {
+            Ok(a) if a.tick == self.tick => {
+                let n = a.num_published.max(0) as u64;
+                if self.acked.insert(a.node) && self.tick >= 0 {
+                    self.expected += n;
+                }
+            }
+            Ok(_) => {}
+            Err(e) => tracing::warn!("bad sim ack message: {e}"),
         }
     }
 
     /// Starts the next tick: delivers the buffer, fires timers, and returns the outputs followed
     /// by the clock message to publish.
     pub fn begin_tick(&mut self) -> Vec<Outgoing> {
+        if self.tick < 0 {
+            // Counting starts with the session; the barrier's clocks and self-tests do not count.
+            self.received = 0;
+            self.expected = 0;
+        }
         self.tick = if self.tick < 0 { 0 } else { self.tick + 1 };
         self.acked.clear();
         let t = self.utime();
@@ -218,8 +280,42 @@ impl<N: Node> Master<N> {
         }
         out.extend(self.host.advance_to(t));
         out.push(clock_msg(t, self.tick));
+        // All of it goes to the session URL and comes back to us by loop-back.
+        self.expected += out.len() as u64;
         out
     }
+}
+
+/// How followers' acknowledgements travel (see the module doc).
+#[derive(Clone, Default)]
+pub enum AckPath {
+    /// On the session's own LCM.
+    #[default]
+    Shared,
+    /// On a second LCM that only the master subscribes to.
+    Separate(Arc<Lcm>),
+}
+
+/// The default ack URL of a udpm session URL: the same group and options, port + 1 (a udpm
+/// socket hears every group joined on its port, so a different port is what keeps acks away).
+/// `None` for other providers (memq, file) and malformed URLs: use [`AckPath::Shared`] there.
+/// An empty URL means LCM's default, `udpm://239.255.76.67:7667`.
+///
+/// ```
+/// use nodes::runtime::lockstep::ack_url_for;
+/// assert_eq!(ack_url_for("udpm://239.255.76.67:7667?ttl=0").as_deref(), Some("udpm://239.255.76.67:7668?ttl=0"));
+/// assert_eq!(ack_url_for("memq://"), None);
+/// ```
+pub fn ack_url_for(url: &str) -> Option<String> {
+    let url = if url.is_empty() { "udpm://239.255.76.67:7667" } else { url };
+    let rest = url.strip_prefix("udpm://")?;
+    let (addr, query) = match rest.find('?') {
+        Some(i) => (&rest[..i], &rest[i..]),
+        None => (rest, ""),
+    };
+    let (host, port) = addr.rsplit_once(':')?;
+    let port: u16 = port.parse().ok()?;
+    Some(format!("udpm://{host}:{}{query}", port.checked_add(1)?))
 }
 
 fn clock_msg(utime: i64, tick: i64) -> Outgoing {
@@ -298,18 +394,52 @@ pub enum LockstepError {
     #[error(transparent)]
     Lcm(#[from] LcmError),
     /// Followers did not answer in time.
-    #[error("tick {tick}: no acknowledgement from {missing:?} within {timeout:?}; are those nodes running on the same LCM URL?")]
+    #[error("tick {tick}: no acknowledgement from {missing:?} within {timeout:?}; are those nodes running on the same LCM URL and ack URL?")]
     AckTimeout { tick: i64, missing: Vec<String>, timeout: Duration },
+    /// Every follower answered, but not every message published on the session URL arrived.
+    #[error("tick {tick}: every follower acknowledged, but only {received} of the {expected} messages published on the session URL since tick 0 arrived within {timeout:?}: datagrams were lost (raise recv_buf_size in the URL, or check for another process on this port)")]
+    Lost { tick: i64, received: u64, expected: u64, timeout: Duration },
 }
 
-/// Runs a follower on a live LCM until the master ends the session (or `stop` is set).
-/// Returns the node's counters.
+/// Runs a follower on a live LCM until the master ends the session (or `stop` is set), acking
+/// on the same LCM. Returns the node's counters.
 pub fn run_follower<N: Node>(node: N, seed: u64, lcm: Arc<Lcm>, stop: Arc<AtomicBool>) -> Result<NodeStats, LockstepError> {
-    run_follower_host(NodeHost::new(node, seed), lcm, stop)
+    run_follower_host(NodeHost::new(node, seed), lcm, &AckPath::Shared, &FollowerHooks::default(), stop)
 }
 
-/// As [`run_follower`], with a prepared host (e.g. with heartbeats).
-pub fn run_follower_host<N: Node>(host: NodeHost<N>, lcm: Arc<Lcm>, stop: Arc<AtomicBool>) -> Result<NodeStats, LockstepError> {
+/// What a follower does besides the protocol.
+#[derive(Debug, Clone, Default)]
+pub struct FollowerHooks {
+    /// Write the node's latest heartbeat status (`t = … s: …`) to this file, replaced atomically
+    /// at every heartbeat: a supervisor can show progress without joining the session URL.
+    pub status_file: Option<std::path::PathBuf>,
+}
+
+/// Writes the status of the last heartbeat among `outputs` to `path` (through a temporary file
+/// and a rename, so readers never see half a line). Failures are logged, never fatal.
+fn write_status(path: &std::path::Path, node: &str, outputs: &[Outgoing]) {
+    let channel = super::heartbeat_channel(node);
+    let Some(hb) = outputs.iter().rev().find(|o| o.channel == channel) else { return };
+    let Ok(h) = lcmtypes::cdsp::Heartbeat::decode(&hb.data) else { return };
+    let tmp = path.with_extension("tmp");
+    let line = format!("t = {:.0} s: {}\n", h.utime as f64 * 1e-6, h.status);
+    if let Err(e) = std::fs::write(&tmp, line).and_then(|()| std::fs::rename(&tmp, path)) {
+        tracing::warn!(node, "cannot write the status file {}: {e}", path.display());
+    }
+}
+
+/// As [`run_follower`], with a prepared host (e.g. with heartbeats), an ack path and hooks.
+pub fn run_follower_host<N: Node>(
+    host: NodeHost<N>,
+    lcm: Arc<Lcm>,
+    acks: &AckPath,
+    hooks: &FollowerHooks,
+    stop: Arc<AtomicBool>,
+) -> Result<NodeStats, LockstepError> {
+    let ack_lcm: &Lcm = match acks {
+        AckPath::Shared => &lcm,
+        AckPath::Separate(l) => l,
+    };
     let name = host.node().name().to_owned();
     let mut channels = host.node().subscriptions();
     channels.push(SIM_CLOCK_CHANNEL.to_owned());
@@ -324,11 +454,14 @@ pub fn run_follower_host<N: Node>(host: NodeHost<N>, lcm: Arc<Lcm>, stop: Arc<At
                 let n = step.as_ref().map_or(0, |s| s.outputs.len());
                 if let Some(s) = &step {
                     publish_all(&lcm, &s.outputs)?;
+                    if let Some(p) = &hooks.status_file {
+                        write_status(p, &name, &s.outputs);
+                    }
                 }
                 // Answer new ticks, repeats and the warm-up alike (the master may have missed it).
                 if let Some((tick, utime)) = tick {
                     if tick != END_TICK {
-                        lcm.publish(SIM_ACK_CHANNEL, &ack_msg(utime, tick, &name, n))?;
+                        ack_lcm.publish(SIM_ACK_CHANNEL, &ack_msg(utime, tick, &name, n))?;
                     }
                 }
             } else {
@@ -365,21 +498,94 @@ pub fn run_master<N: Node>(
     opts: &MasterOptions,
     stop: Arc<AtomicBool>,
 ) -> Result<NodeStats, LockstepError> {
-    run_master_host(NodeHost::new(node, seed), followers, lcm, opts, stop)
+    run_master_host(NodeHost::new(node, seed), followers, lcm, &AckPath::Shared, opts, stop)
 }
 
-/// As [`run_master`], with a prepared host (e.g. with heartbeats).
+/// Where the master's next message came from.
+enum Source {
+    Session,
+    Acks,
+}
+
+/// The master's inbox: the session URL and, on the separate path, the ack URL.
+struct Inbox<'a> {
+    lcm: &'a Lcm,
+    rx: Receiver<ReceivedMessage>,
+    acks: Option<(&'a Lcm, Receiver<ReceivedMessage>)>,
+}
+
+impl Inbox<'_> {
+    /// The next message from either URL within `timeout`.
+    fn next(&self, timeout: Duration) -> Result<Option<(Source, ReceivedMessage)>, LcmError> {
+        let Some((ack_lcm, ack_rx)) = &self.acks else {
+            return Ok(next_message(self.lcm, &self.rx, timeout)?.map(|m| (Source::Session, m)));
+        };
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Ok(m) = self.rx.try_recv() {
+                return Ok(Some((Source::Session, m)));
+            }
+            if let Ok(m) = ack_rx.try_recv() {
+                return Ok(Some((Source::Acks, m)));
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return Ok(None);
+            }
+            let ms = (deadline - now).as_millis().clamp(1, i32::MAX as u128) as i32;
+            let ready = poll_readable(&[self.lcm.fileno(), ack_lcm.fileno()], ms);
+            // poll said readable, so a zero timeout dispatches without blocking.
+            if ready[0] {
+                self.lcm.handle_timeout(Duration::ZERO)?;
+            }
+            if ready[1] {
+                ack_lcm.handle_timeout(Duration::ZERO)?;
+            }
+        }
+    }
+}
+
+/// Which of `fds` are readable within `timeout_ms` (all false on timeout or EINTR).
+fn poll_readable(fds: &[RawFd; 2], timeout_ms: i32) -> [bool; 2] {
+    let mut p = fds.map(|fd| libc::pollfd { fd, events: libc::POLLIN, revents: 0 });
+    // SAFETY: p is a valid array of pollfd for the duration of the call.
+    let n = unsafe { libc::poll(p.as_mut_ptr(), p.len() as libc::nfds_t, timeout_ms) };
+    if n <= 0 {
+        return [false; 2];
+    }
+    p.map(|q| q.revents & (libc::POLLIN | libc::POLLERR | libc::POLLHUP) != 0)
+}
+
+/// As [`run_master`], with a prepared host (e.g. with heartbeats) and the followers' ack path.
 pub fn run_master_host<N: Node>(
     host: NodeHost<N>,
     followers: Vec<String>,
     lcm: Arc<Lcm>,
+    acks: &AckPath,
     opts: &MasterOptions,
     stop: Arc<AtomicBool>,
 ) -> Result<NodeStats, LockstepError> {
-    let mut channels = host.node().subscriptions();
-    channels.push(SIM_ACK_CHANNEL.to_owned());
     let mut m = Master::new(host, followers, opts.start_utime, opts.dt);
-    let rx = subscribe_into(&lcm, &channels)?;
+    let inbox = match acks {
+        AckPath::Shared => {
+            let mut channels = m.host().node().subscriptions();
+            channels.push(SIM_ACK_CHANNEL.to_owned());
+            Inbox { lcm: &lcm, rx: subscribe_into(&lcm, &channels)?, acks: None }
+        }
+        AckPath::Separate(ack_lcm) => {
+            m = m.with_counting();
+            // Every channel, to count them; Master::on_message buffers only the subscribed ones.
+            let (tx, rx) = crossbeam_channel::unbounded();
+            lcm.subscribe_pattern(".*", move |msg| {
+                let _ = tx.send(msg.clone());
+            })?;
+            Inbox { lcm: &lcm, rx, acks: Some((ack_lcm, subscribe_into(ack_lcm, &[SIM_ACK_CHANNEL.to_owned()])?)) }
+        }
+    };
+    let feed = |m: &mut Master<N>, (from, msg): (Source, ReceivedMessage)| match from {
+        Source::Session => m.on_message(&msg.channel, &msg.data),
+        Source::Acks => m.on_ack(&msg.data),
+    };
     let wall0 = Instant::now();
     let result = (|| -> Result<(), LockstepError> {
         // Barrier: repeat the warm-up clock until everyone is listening.
@@ -388,12 +594,16 @@ pub fn run_master_host<N: Node>(
         while !m.all_acked() {
             lcm.publish(&w.channel, &w.data)?;
             let until = Instant::now() + Duration::from_millis(50);
-            while let Some(msg) = next_message(&lcm, &rx, until.saturating_duration_since(Instant::now()))? {
-                m.on_message(&msg.channel, &msg.data);
+            while let Some(x) = inbox.next(until.saturating_duration_since(Instant::now()))? {
+                feed(&mut m, x);
             }
             if Instant::now() > deadline {
                 return Err(LockstepError::AckTimeout { tick: m.tick(), missing: m.missing(), timeout: opts.ack_timeout });
             }
+        }
+        // Let the barrier's stragglers (repeated clocks, late acks) arrive before counting starts.
+        while let Some(x) = inbox.next(Duration::from_millis(30))? {
+            feed(&mut m, x);
         }
         for _ in 0..opts.max_ticks {
             if stop.load(Ordering::Relaxed) || m.host().stop_requested() {
@@ -408,11 +618,15 @@ pub fn run_master_host<N: Node>(
             }
             publish_all(&lcm, &out)?;
             let deadline = Instant::now() + opts.ack_timeout;
-            while !m.all_acked() {
-                match next_message(&lcm, &rx, deadline.saturating_duration_since(Instant::now()))? {
-                    Some(msg) => m.on_message(&msg.channel, &msg.data),
-                    None => {
+            while !m.tick_complete() {
+                match inbox.next(deadline.saturating_duration_since(Instant::now()))? {
+                    Some(x) => feed(&mut m, x),
+                    None if !m.all_acked() => {
                         return Err(LockstepError::AckTimeout { tick: m.tick(), missing: m.missing(), timeout: opts.ack_timeout })
+                    }
+                    None => {
+                        let (received, expected) = m.counts();
+                        return Err(LockstepError::Lost { tick: m.tick(), received, expected, timeout: opts.ack_timeout });
                     }
                 }
             }
@@ -506,6 +720,50 @@ mod tests {
         assert_eq!(i64::from_le_bytes(out[2].data[1..9].try_into().unwrap()), 20_000);
         assert_eq!(cmds.len(), 4, "the last CMD is still in flight");
         assert_eq!(simulate(5), simulate(5));
+    }
+
+    #[test]
+    fn counting_master_waits_for_every_published_message() {
+        let mut m = Master::new(NodeHost::new(World { cmds: vec![], n: 0 }, 1), ["responder".to_string()], 0, 10_000).with_counting();
+        let mut f = Follower::new(NodeHost::new(Responder, 2));
+        // Barrier traffic is not counted.
+        m.on_message(SIM_CLOCK_CHANNEL, &m.warmup_clock().data);
+        m.on_ack(&ack_msg(0, WARMUP_TICK, "responder", 0));
+        let out = m.begin_tick();
+        assert_eq!(m.counts(), (0, out.len() as u64), "the master expects its own outputs back");
+        let mut step = None;
+        for o in &out {
+            m.on_message(&o.channel, &o.data);
+            if o.channel == SIM_CLOCK_CHANNEL {
+                step = f.on_clock(&o.data);
+            } else {
+                f.buffer(o.channel.clone(), o.data.clone());
+            }
+        }
+        let step = step.unwrap();
+        assert_eq!(step.outputs.len(), 1);
+        // The ack overtakes the follower's output (different sockets): not complete yet.
+        m.on_ack(&ack_msg(step.utime, step.tick, "responder", 1));
+        assert!(m.all_acked() && !m.tick_complete(), "the CMD is still on its way");
+        // A duplicate ack does not raise the count; an ack on the session URL is ignored.
+        m.on_ack(&ack_msg(step.utime, step.tick, "responder", 1));
+        m.on_message(SIM_ACK_CHANNEL, &ack_msg(step.utime, step.tick, "responder", 1));
+        assert!(!m.tick_complete());
+        assert_eq!(m.counts(), (out.len() as u64, out.len() as u64 + 1));
+        m.on_message(&step.outputs[0].channel, &step.outputs[0].data);
+        assert!(m.tick_complete());
+        let next = m.begin_tick();
+        assert!(next.len() >= 2, "the CMD was delivered and the next tick published");
+    }
+
+    #[test]
+    fn ack_urls() {
+        assert_eq!(ack_url_for("").as_deref(), Some("udpm://239.255.76.67:7668"));
+        assert_eq!(ack_url_for("udpm://239.255.76.67:29656?ttl=0&recv_buf_size=4194304").as_deref(), Some("udpm://239.255.76.67:29657?ttl=0&recv_buf_size=4194304"));
+        assert_eq!(ack_url_for("udpm://239.255.76.67:65535"), None);
+        assert_eq!(ack_url_for("udpm://239.255.76.67"), None);
+        assert_eq!(ack_url_for("memq://"), None);
+        assert_eq!(ack_url_for("file:///tmp/x.lcmlog"), None);
     }
 
     #[test]

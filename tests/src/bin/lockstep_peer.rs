@@ -1,11 +1,12 @@
 //! A process for the multi-process lockstep test: `lockstep_peer master URL TICKS FOLLOWER…` runs
 //! a toy world that owns the clock; `lockstep_peer follower URL NAME` runs a toy controller that
-//! answers the world's state and also talks to the other follower.
+//! answers the world's state and also talks to the other follower. With `LOCKSTEP_ACK_URL` set,
+//! acknowledgements travel on that URL (the separate ack path) instead of the session URL.
 
 use lcmtypes::{cdsp, LcmMessage};
 use nodes::lcm::Lcm;
-use nodes::runtime::lockstep::{run_follower, run_master, MasterOptions};
-use nodes::runtime::{Context, Node, TimerId};
+use nodes::runtime::lockstep::{run_follower_host, run_master_host, AckPath, FollowerHooks, MasterOptions};
+use nodes::runtime::{Context, Node, NodeHost, TimerId};
 use rand::Rng;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
@@ -67,6 +68,10 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     let lcm = Arc::new(Lcm::new(&args[2]).expect("lcm"));
     let stop = Arc::new(AtomicBool::new(false));
+    let acks = match std::env::var("LOCKSTEP_ACK_URL") {
+        Ok(u) if !u.is_empty() => AckPath::Separate(Arc::new(Lcm::new(&u).expect("ack lcm"))),
+        _ => AckPath::Shared,
+    };
     match args[1].as_str() {
         "master" => {
             let ticks: i64 = args[3].parse().unwrap();
@@ -77,12 +82,13 @@ fn main() {
                 ack_timeout: Duration::from_secs(10),
                 realtime: false,
             };
-            run_master(World { x: 1 }, 7, args[4..].to_vec(), lcm, &opts, stop).expect("master");
+            run_master_host(NodeHost::new(World { x: 1 }, 7), args[4..].to_vec(), lcm, &acks, &opts, stop).expect("master");
         }
         "follower" => {
             let name = args[3].clone();
             let seed = if name == "a" { 11 } else { 12 };
-            run_follower(Controller { name, peer_value: 0 }, seed, lcm, stop).expect("follower");
+            let host = NodeHost::new(Controller { name, peer_value: 0 }, seed);
+            run_follower_host(host, lcm, &acks, &FollowerHooks::default(), stop).expect("follower");
         }
         other => panic!("unknown role {other}"),
     }

@@ -4,7 +4,7 @@
 //! session logs, lcm-logger's `session.lcmlog` and the lockstep recorder's
 //! `session.recorded.lcmlog` (payloads compared, not receive times). Needs
 //! `liblcm_queue_shim.so` in the target directory (`cargo test --workspace` builds it, and so
-//! does this package's dev-dependency on `lcm-queue-shim`). Ports: 7851, 7852.
+//! does this package's dev-dependency on `lcm-queue-shim`). Ports: 7851, 7853 (and their ack ports 7852, 7854).
 
 use lcmtypes::LcmMessage;
 use nodes::lcm::eventlog::EventLog;
@@ -58,7 +58,7 @@ fn reduced_lab_session_is_deterministic_and_succeeds() {
     let dir = tempfile::tempdir().unwrap();
     let (a, b) = (dir.path().join("a"), dir.path().join("b"));
     let ra = lab(&a, 7851);
-    let rb = lab(&b, 7852);
+    let rb = lab(&b, 7853);
     assert_eq!(ra, rb, "same seed, same report");
     let t = &ra["tasks"][0];
     assert_eq!(t["trials"], 2);

@@ -18,6 +18,13 @@ pub struct Common {
     /// Heartbeat period in ms.
     #[arg(long, default_value_t = 1000)]
     pub heartbeat_ms: i64,
+    /// Lockstep: the LCM URL of the followers' acknowledgements (default: the session URL's port
+    /// + 1 for udpm; "" puts them on the session URL). Every node of a session must agree.
+    #[arg(long)]
+    pub ack_url: Option<String>,
+    /// Lockstep follower: keep the node's latest heartbeat status in this file.
+    #[arg(long)]
+    pub status_file: Option<PathBuf>,
     /// Live mode: record what the node was fed (with the clock it saw) to this LCM log.
     #[arg(long)]
     pub record_inputs: Option<PathBuf>,
@@ -35,6 +42,8 @@ impl Common {
             heartbeat_us: self.heartbeat_ms.max(1) * 1000,
             record_inputs: self.record_inputs.clone(),
             record_outputs: self.record_outputs.clone(),
+            ack_url: self.ack_url.clone(),
+            status_file: self.status_file.clone(),
             ..ShellOptions::default()
         }
     }

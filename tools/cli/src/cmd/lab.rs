@@ -126,6 +126,8 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
     }
     let results = out.join("trials.json");
     let _ = std::fs::remove_file(&results);
+    let status_file = logs.join("demonstrator.status");
+    let _ = std::fs::remove_file(&status_file);
     let _ = std::fs::remove_file(out.join("session.recorded.lcmlog"));
     let port = a.port.unwrap_or(20_000 + (std::process::id() % 20_000) as u16);
     let url = format!("udpm://239.255.76.67:{port}?ttl=0&recv_buf_size=4194304");
@@ -198,6 +200,9 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
     // The demonstrator's seed is the session seed itself (it is recorded in the report).
     let mut dem_with = common.clone();
     dem_with.extend(["--seed".to_string(), a.seed.to_string()]);
+    if !a.realtime {
+        dem_with.extend(["--status-file".to_string(), status_file.display().to_string()]);
+    }
     dem_with.extend(dem_args);
     procs.push(spawn(&bin_dir, "demonstrator", &dem_with, &logs)?);
     let mut followers: Vec<&str> = FOLLOWERS.to_vec();
@@ -210,18 +215,29 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
     }
     let mut driver = spawn(&bin_dir, "baxter_driver", &with(&drv_args, s(0)), &logs)?;
 
-    // 3. Watch the demonstrator's heartbeat while the session runs.
+    // 3. Watch the demonstrator's heartbeat while the session runs. In lockstep it is read from
+    // the status file the demonstrator keeps: joining the session URL would make this process one
+    // more socket that every datagram of the session wakes.
     let status = Arc::new(Mutex::new(String::from("starting")));
-    let st = status.clone();
-    lcm.subscribe("HEARTBEAT_DEMONSTRATOR", move |m| {
-        if let Ok(h) = cdsp::Heartbeat::decode(&m.data) {
-            *st.lock().unwrap() = format!("t = {:.0} s: {}", h.utime as f64 * 1e-6, h.status);
-        }
-    })?;
+    if a.realtime {
+        let st = status.clone();
+        lcm.subscribe("HEARTBEAT_DEMONSTRATOR", move |m| {
+            if let Ok(h) = cdsp::Heartbeat::decode(&m.data) {
+                *st.lock().unwrap() = format!("t = {:.0} s: {}", h.utime as f64 * 1e-6, h.status);
+            }
+        })?;
+    }
     let bar = indicatif::ProgressBar::new_spinner();
     bar.enable_steady_tick(Duration::from_millis(200));
     let driver_status = loop {
-        lcm.handle_timeout(Duration::from_millis(100))?;
+        if a.realtime {
+            lcm.handle_timeout(Duration::from_millis(100))?;
+        } else {
+            std::thread::sleep(Duration::from_millis(100));
+            if let Ok(s) = std::fs::read_to_string(&status_file) {
+                *status.lock().unwrap() = s.trim().to_string();
+            }
+        }
         bar.set_message(status.lock().unwrap().clone());
         if let Some(s) = driver.child.try_wait()? {
             break s;
