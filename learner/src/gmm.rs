@@ -30,6 +30,7 @@
 //! assert!(h.iter().any(|&w| w > 0.99));
 //! ```
 
+use crate::dim::{Dim, Dynamic, Fixed};
 use crate::error::{LearnerError, Result};
 use nalgebra::{DMatrix, DVector};
 use rand::{Rng, SeedableRng};
@@ -96,20 +97,23 @@ fn chol(cov: &DMatrix<f64>) -> Option<(DMatrix<f64>, f64)> {
     Some((l, logdet))
 }
 
-/// `‖L⁻¹ v‖²` by forward substitution.
-fn mahal(l: &DMatrix<f64>, v: &mut [f64]) -> f64 {
-    let n = v.len();
-    let mut s = 0.0;
-    for i in 0..n {
-        let mut t = v[i];
-        for j in 0..i {
-            t -= l[(i, j)] * v[j];
-        }
-        t /= l[(i, i)];
-        v[i] = t;
-        s += t * t;
+/// `‖L⁻¹ v‖²` by forward substitution; `l` is row-major `d × d` with `d = v.len()`.
+fn mahal(l: &[f64], v: &mut [f64]) -> f64 {
+    mahal_d(Dynamic(v.len()), l, v)
+}
+
+/// Below this, `exp` rounds to exactly 0 (the smallest subnormal is `e^−744.4`).
+const EXP_ZERO_BELOW: f64 = -746.0;
+
+/// `eˣ`, without the libm call (and its underflow handling) where the result is exactly 0:
+/// the same value. Components far from a sample give such arguments often.
+#[inline]
+pub(crate) fn exp_or_zero(x: f64) -> f64 {
+    if x < EXP_ZERO_BELOW {
+        0.0
+    } else {
+        x.exp()
     }
-    s
 }
 
 fn log_sum_exp(v: &[f64]) -> f64 {
@@ -117,7 +121,7 @@ fn log_sum_exp(v: &[f64]) -> f64 {
     if !m.is_finite() {
         return m;
     }
-    m + v.iter().map(|x| (x - m).exp()).sum::<f64>().ln()
+    m + v.iter().map(|x| exp_or_zero(x - m)).sum::<f64>().ln()
 }
 
 impl Gmm {
@@ -183,7 +187,9 @@ impl Gmm {
                     for (b, (zi, mi)) in buf.iter_mut().zip(z.iter().zip(self.means[k].iter())) {
                         *b = zi - mi;
                     }
-                    self.priors[k].ln() - 0.5 * (mahal(&l, &mut buf) + logdet + z.len() as f64 * LN_2PI)
+                    // row-major
+                    let lf: Vec<f64> = l.transpose().iter().copied().collect();
+                    self.priors[k].ln() - 0.5 * (mahal(&lf, &mut buf) + logdet + z.len() as f64 * LN_2PI)
                 }
                 None => f64::NEG_INFINITY,
             })
@@ -310,12 +316,22 @@ impl Gating {
     /// `x` must have length [`Gating::dim`] and `d ≤ 16`.
     #[inline]
     pub fn log_weights_into(&self, x: &[f64], out: &mut [f64]) {
-        let d = self.d;
+        match self.d {
+            2 => self.log_weights_into_d(Fixed::<2>, x, out),
+            3 => self.log_weights_into_d(Fixed::<3>, x, out),
+            d => self.log_weights_into_d(Dynamic(d), x, out),
+        }
+    }
+
+    #[inline(always)]
+    fn log_weights_into_d<D: Dim>(&self, dim: D, x: &[f64], out: &mut [f64]) {
+        let d = dim.get();
+        let x = &x[..d];
         let mut v = [0.0f64; 16];
         debug_assert!(d <= 16);
-        for k in 0..self.k {
-            let mu = &self.mu[k * d..(k + 1) * d];
-            let l = &self.l[k * d * d..(k + 1) * d * d];
+        for ((lc, o), (mu, l)) in
+            self.log_c.iter().zip(&mut out[..self.k]).zip(self.mu.chunks_exact(d).zip(self.l.chunks_exact(d * d)))
+        {
             let mut s = 0.0;
             for i in 0..d {
                 let mut t = x[i] - mu[i];
@@ -326,22 +342,33 @@ impl Gating {
                 v[i] = t;
                 s += t * t;
             }
-            out[k] = self.log_c[k] - 0.5 * s;
+            *o = lc - 0.5 * s;
         }
     }
 
     /// Weights `h_k(x)` (non-negative, summing to 1) into `out` (length K). No allocation.
     #[inline]
     pub fn weights_into(&self, x: &[f64], out: &mut [f64]) {
-        self.log_weights_into(x, out);
-        let m = out[..self.k].iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        match self.d {
+            2 => self.weights_into_d(Fixed::<2>, x, out),
+            3 => self.weights_into_d(Fixed::<3>, x, out),
+            d => self.weights_into_d(Dynamic(d), x, out),
+        }
+    }
+
+    /// [`Gating::weights_into`] for a dimension `dim` equal to [`Gating::dim`].
+    #[inline(always)]
+    pub(crate) fn weights_into_d<D: Dim>(&self, dim: D, x: &[f64], out: &mut [f64]) {
+        self.log_weights_into_d(dim, x, out);
+        let out = &mut out[..self.k];
+        let m = out.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         let mut s = 0.0;
-        for w in out[..self.k].iter_mut() {
-            *w = (*w - m).exp();
+        for w in out.iter_mut() {
+            *w = exp_or_zero(*w - m);
             s += *w;
         }
         let inv = 1.0 / s;
-        for w in out[..self.k].iter_mut() {
+        for w in out.iter_mut() {
             *w *= inv;
         }
     }
@@ -446,9 +473,11 @@ pub fn fit_em(data: &DMatrix<f64>, opts: &EmOptions) -> Result<EmFit> {
     }
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let mut best: Option<EmFit> = None;
+    let (n, d) = data.shape();
+    let z: Vec<f64> = (0..n * d).map(|i| data[(i / d, i % d)]).collect();
     for _ in 0..opts.restarts {
         let init = kmeans_pp_init(data, opts.k, &var, opts.reg, &mut rng);
-        let fit = em_from(data, init, &var, opts)?;
+        let fit = em_from(data, &z, init, &var, opts)?;
         if best.as_ref().is_none_or(|b| fit.log_likelihood > b.log_likelihood) {
             best = Some(fit);
         }
@@ -547,10 +576,51 @@ fn kmeans_pp_init(
     Gmm { priors, means, covs }
 }
 
-fn em_from(data: &DMatrix<f64>, mut g: Gmm, var: &[f64], opts: &EmOptions) -> Result<EmFit> {
-    let (n, d) = data.shape();
+/// [`mahal`] for row-major `l` (`d × d`) and `v` (length `d`).
+#[inline(always)]
+fn mahal_d<D: Dim>(dim: D, l: &[f64], v: &mut [f64]) -> f64 {
+    let d = dim.get();
+    let (l, v) = (&l[..d * d], &mut v[..d]);
+    let mut s = 0.0;
+    for i in 0..d {
+        let mut t = v[i];
+        for j in 0..i {
+            t -= l[i * d + j] * v[j];
+        }
+        t /= l[i * d + i];
+        v[i] = t;
+        s += t * t;
+    }
+    s
+}
+
+/// EM on the rows of `data` (`z`: the same, row-major) in the joint dimension of the mixture
+/// (the position trainer's 4 and 6, the orientation trainer's 9, or any other).
+fn em_from(data: &DMatrix<f64>, z: &[f64], g: Gmm, var: &[f64], opts: &EmOptions) -> Result<EmFit> {
+    match data.ncols() {
+        4 => em_from_d(Fixed::<4>, data, z, g, var, opts),
+        6 => em_from_d(Fixed::<6>, data, z, g, var, opts),
+        9 => em_from_d(Fixed::<9>, data, z, g, var, opts),
+        d => em_from_d(Dynamic(d), data, z, g, var, opts),
+    }
+}
+
+fn em_from_d<D: Dim>(dim: D, data: &DMatrix<f64>, z: &[f64], mut g: Gmm, var: &[f64], opts: &EmOptions) -> Result<EmFit> {
+    let d = dim.get();
+    let n = data.nrows();
     let k = g.k();
-    let mut resp = DMatrix::<f64>::zeros(n, k);
+    let z = &z[..n * d];
+    // Flat, row-major working copies: the E-step walks one sample at a time over every component
+    // and is the hot loop of training; indexing `DMatrix`es there cost more than the arithmetic.
+    let mut resp = vec![0.0; n * k];
+    let mut mu = vec![0.0; k * d];
+    let mut lf = vec![0.0; k * d * d];
+    let mut logdet = vec![0.0; k];
+    // `ln π_k`, or `None` for a component that cannot be evaluated (Σ_k not positive definite or
+    // π_k = 0).
+    let mut ln_prior: Vec<Option<f64>> = vec![None; k];
+    let mut cov = vec![0.0; d * d];
+    let mut m = vec![0.0; d];
     let mut prev = f64::NEG_INFINITY;
     let mut ll = f64::NEG_INFINITY;
     let mut iters = 0;
@@ -559,24 +629,39 @@ fn em_from(data: &DMatrix<f64>, mut g: Gmm, var: &[f64], opts: &EmOptions) -> Re
     for it in 0..opts.max_iter {
         iters = it + 1;
         // E-step (log space).
-        let chols: Vec<Option<(DMatrix<f64>, f64)>> = g.covs.iter().map(chol).collect();
-        ll = 0.0;
-        for r in 0..n {
-            for j in 0..k {
-                lj[j] = match &chols[j] {
-                    Some((l, logdet)) if g.priors[j] > 0.0 => {
+        for j in 0..k {
+            ln_prior[j] = None;
+            if let Some((l, ld)) = chol(&g.covs[j]) {
+                if g.priors[j] > 0.0 {
+                    ln_prior[j] = Some(g.priors[j].ln());
+                    logdet[j] = ld;
+                    for r in 0..d {
                         for c in 0..d {
-                            buf[c] = data[(r, c)] - g.means[j][c];
+                            lf[j * d * d + r * d + c] = l[(r, c)];
                         }
-                        g.priors[j].ln() - 0.5 * (mahal(l, &mut buf) + logdet + d as f64 * LN_2PI)
                     }
-                    _ => f64::NEG_INFINITY,
+                    mu[j * d..(j + 1) * d].copy_from_slice(g.means[j].as_slice());
+                }
+            }
+        }
+        ll = 0.0;
+        for (zr, resp_r) in z.chunks_exact(d).zip(resp.chunks_exact_mut(k)) {
+            for j in 0..k {
+                lj[j] = match ln_prior[j] {
+                    Some(lp) => {
+                        let mj = &mu[j * d..(j + 1) * d];
+                        for c in 0..d {
+                            buf[c] = zr[c] - mj[c];
+                        }
+                        lp - 0.5 * (mahal_d(dim, &lf[j * d * d..(j + 1) * d * d], &mut buf) + logdet[j] + d as f64 * LN_2PI)
+                    }
+                    None => f64::NEG_INFINITY,
                 };
             }
             let lse = log_sum_exp(&lj);
             ll += lse;
             for j in 0..k {
-                resp[(r, j)] = (lj[j] - lse).exp();
+                resp_r[j] = exp_or_zero(lj[j] - lse);
             }
         }
         if !ll.is_finite() {
@@ -590,55 +675,58 @@ fn em_from(data: &DMatrix<f64>, mut g: Gmm, var: &[f64], opts: &EmOptions) -> Re
         prev = ll;
         // M-step.
         for j in 0..k {
-            let nk: f64 = resp.column(j).sum();
+            let nk: f64 = resp.chunks_exact(k).map(|rr| rr[j]).fold(0.0, |a, b| a + b);
             if nk < 1e-8 {
                 // A dead component: re-seed it on the worst-explained sample, keeping EM going.
+                let row_max = |r: usize| resp[r * k..(r + 1) * k].iter().copied().fold(f64::NEG_INFINITY, f64::max);
                 let worst = (0..n)
-                    .max_by(|&a, &b| {
-                        let fa = resp.row(a).max();
-                        let fb = resp.row(b).max();
-                        fb.partial_cmp(&fa).unwrap_or(std::cmp::Ordering::Equal)
-                    })
+                    .max_by(|&a, &b| row_max(b).partial_cmp(&row_max(a)).unwrap_or(std::cmp::Ordering::Equal))
                     .unwrap_or(0);
                 g.means[j] = data.row(worst).transpose();
                 g.covs[j] = DMatrix::from_diagonal(&DVector::from_row_slice(var)) * 0.01;
                 g.priors[j] = 1.0 / n as f64;
                 continue;
             }
-            let mut m = DVector::zeros(d);
-            for c in 0..d {
-                let mut acc = 0.0;
-                for r in 0..n {
-                    acc += data[(r, c)] * resp[(r, j)];
+            let m = &mut m[..d];
+            m.iter_mut().for_each(|v| *v = 0.0);
+            for (zr, rr) in z.chunks_exact(d).zip(resp.chunks_exact(k)) {
+                let w = rr[j];
+                // (adding a zero term would leave every sum as it is)
+                if w == 0.0 {
+                    continue;
                 }
-                m[c] = acc / nk;
+                for c in 0..d {
+                    m[c] += zr[c] * w;
+                }
             }
-            let mut cov = DMatrix::zeros(d, d);
-            for r in 0..n {
-                let w = resp[(r, j)];
+            m.iter_mut().for_each(|v| *v /= nk);
+            let cov = &mut cov[..d * d];
+            let buf = &mut buf[..d];
+            cov.iter_mut().for_each(|v| *v = 0.0);
+            for (zr, rr) in z.chunks_exact(d).zip(resp.chunks_exact(k)) {
+                let w = rr[j];
                 if w < 1e-300 {
                     continue;
                 }
                 for c in 0..d {
-                    buf[c] = data[(r, c)] - m[c];
+                    buf[c] = zr[c] - m[c];
                 }
                 for a in 0..d {
                     for b in 0..=a {
-                        cov[(a, b)] += w * buf[a] * buf[b];
+                        cov[a * d + b] += w * buf[a] * buf[b];
                     }
                 }
             }
+            let cj = &mut g.covs[j];
             for a in 0..d {
-                for b in 0..a {
-                    cov[(b, a)] = cov[(a, b)];
+                for b in 0..=a {
+                    let v = cov[a * d + b] / nk;
+                    cj[(a, b)] = v;
+                    cj[(b, a)] = v;
                 }
+                cj[(a, a)] += opts.reg * var[a];
             }
-            cov /= nk;
-            for c in 0..d {
-                cov[(c, c)] += opts.reg * var[c];
-            }
-            g.means[j] = m;
-            g.covs[j] = cov;
+            g.means[j].copy_from_slice(m);
             g.priors[j] = nk / n as f64;
         }
         let s: f64 = g.priors.iter().sum();

@@ -6,6 +6,7 @@ pub mod error;
 pub use error::{LearnerError, Result};
 
 // Shared core (position issue owns these files).
+mod dim;
 pub mod gmm;
 pub mod sdp;
 pub mod demo;

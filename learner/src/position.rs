@@ -52,6 +52,7 @@
 //! ```
 
 use crate::demo::DemoSet;
+use crate::dim::{Dim, Dynamic, Fixed};
 use crate::error::{LearnerError, Result};
 use crate::gmm::{fit_em, EmOptions, Gating, Gmm, Gmr};
 use crate::metrics;
@@ -301,8 +302,18 @@ impl PositionModel {
     /// Eq. 8 itself, `Σ_k h_k(z) A_k (z − x*)` (in warped coordinates when there is a warp).
     #[inline]
     pub fn field_into(&self, x: &[f64], out: &mut [f64]) {
+        match self.goal.len() {
+            2 => self.field_into_d(Fixed::<2>, x, out),
+            3 => self.field_into_d(Fixed::<3>, x, out),
+            d => self.field_into_d(Dynamic(d), x, out),
+        }
+    }
+
+    #[inline(always)]
+    fn field_into_d<D: Dim>(&self, dim: D, x: &[f64], out: &mut [f64]) {
         let fast = self.fast.as_ref().expect("PositionModel used before rebuild()");
-        let d = self.goal.len();
+        let d = dim.get();
+        let (x, out, goal) = (&x[..d], &mut out[..d], &self.goal[..d]);
         let k = fast.gating.k();
         let mut hbuf = [0.0f64; STACK_K];
         let mut hvec;
@@ -312,17 +323,16 @@ impl PositionModel {
             hvec = vec![0.0; k];
             &mut hvec
         };
-        fast.gating.weights_into(x, h);
+        fast.gating.weights_into_d(dim, x, h);
         let mut e = [0.0f64; 16];
         for i in 0..d {
-            e[i] = x[i] - self.goal[i];
+            e[i] = x[i] - goal[i];
             out[i] = 0.0;
         }
-        for (kk, &hk) in h.iter().enumerate() {
+        for (&hk, a) in h.iter().zip(fast.a.chunks_exact(d * d)) {
             if hk < 1e-300 {
                 continue;
             }
-            let a = &fast.a[kk * d * d..(kk + 1) * d * d];
             for r in 0..d {
                 let mut s = 0.0;
                 for c in 0..d {
@@ -539,6 +549,8 @@ struct Convex<'a> {
     eps: f64,
     ridge: f64,
     solves: usize,
+    /// The `M`-independent part of [`Convex::a_step`], once built.
+    a_ls: Option<(SdpBuilder, Vec<MatVar>)>,
 }
 
 impl Convex<'_> {
@@ -596,6 +608,25 @@ impl Convex<'_> {
 
     /// Eq. 23 over `A_k` with `M` fixed.
     fn a_step(&mut self, m: &DMatrix<f64>) -> Result<Vec<DMatrix<f64>>> {
+        // The least-squares part does not depend on `M`: built once, copied for every metric.
+        if self.a_ls.is_none() {
+            self.a_ls = Some(self.a_least_squares());
+        }
+        let (base, az) = self.a_ls.as_ref().expect("built above");
+        let mut b = base.clone();
+        for a in az {
+            let mut lmi = SymExpr::lyapunov_fixed_metric(a, m);
+            lmi.add_scaled(&SymExpr::constant(m), self.gamma);
+            lmi.add_identity(self.eps);
+            b.add_nsd(lmi);
+        }
+        let sol = b.solve(&SdpSettings::default())?;
+        self.solves += 1;
+        Ok(az.iter().map(|a| sol.mat(a)).collect())
+    }
+
+    /// The `A_k` variables and the Eq. 23 residual rows (plus the ridge) of [`Convex::a_step`].
+    fn a_least_squares(&self) -> (SdpBuilder, Vec<MatVar>) {
         let d = self.n.d;
         let mut b = SdpBuilder::new();
         let az: Vec<MatVar> = (0..self.k).map(|_| b.matrix_var(d, d)).collect();
@@ -617,15 +648,7 @@ impl Convex<'_> {
         }
         let ridge_vars: Vec<usize> = az.iter().flat_map(|y| y.free_vars()).collect();
         b.add_prox(&ridge_vars, &vec![0.0; ridge_vars.len()], self.ridge);
-        for a in &az {
-            let mut lmi = SymExpr::lyapunov_fixed_metric(a, m);
-            lmi.add_scaled(&SymExpr::constant(m), self.gamma);
-            lmi.add_identity(self.eps);
-            b.add_nsd(lmi);
-        }
-        let sol = b.solve(&SdpSettings::default())?;
-        self.solves += 1;
-        Ok(az.iter().map(|a| sol.mat(a)).collect())
+        (b, az)
     }
 
     /// Eq. 23 cost (normalised units).
@@ -723,10 +746,14 @@ fn norm_model(n: &Norm, gmm_norm: &Gmm, gamma: f64, m: &DMatrix<f64>, a: &[DMatr
 }
 
 /// Swept area of rollouts from the demo starts, normalised units (d = 2), or mean squared
-/// distance between resampled paths for other d.
-fn trajectory_score(model: &PositionModel, n: &Norm) -> f64 {
+/// distance between resampled paths for other d. Callers only compare the score against
+/// `bound` (it must beat it to matter): once the demos rolled out so far already put it at
+/// `bound` or above, the rest are skipped and the result is +∞ (every demo's term is ≥ 0, so the
+/// comparison comes out the same; `f64::INFINITY` computes it in full).
+fn trajectory_score(model: &PositionModel, n: &Norm, bound: f64) -> f64 {
     let f = |x: &[f64], o: &mut [f64]| model.velocity_into(x, o);
     let goal = vec![0.0; n.d];
+    let nd = n.demos.len() as f64;
     let mut s = 0.0;
     for (demo, &dt) in n.demos.iter().zip(&n.demo_dt) {
         let r = metrics::rollout(&f, &demo[0], &goal, dt, 3 * demo.len(), 1e-4);
@@ -737,8 +764,11 @@ fn trajectory_score(model: &PositionModel, n: &Norm) -> f64 {
             s += rs.iter().zip(demo).map(|(p, q)| p.iter().zip(q).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt()).sum::<f64>()
                 / demo.len() as f64;
         }
+        if s / nd >= bound {
+            return f64::INFINITY;
+        }
     }
-    s / n.demos.len() as f64
+    s / nd
 }
 
 /// Candidate metrics around `m0` for the trajectory refinement: stretch `m0` along each of
@@ -846,7 +876,7 @@ pub const AUTO_K: [usize; 3] = [6, 8, 10];
 /// the training demos (candidates the data cannot support are skipped).
 pub fn train(set: &DemoSet, opts: &TrainOptions) -> Result<TrainReport> {
     if opts.k != 0 {
-        let mut st = convex_stage(set, opts)?;
+        let mut st = convex_stage(set, opts, f64::INFINITY)?;
         if opts.refine == Refine::Gradient {
             gradient_stage(&mut st, opts)?;
         }
@@ -857,7 +887,10 @@ pub fn train(set: &DemoSet, opts: &TrainOptions) -> Result<TrainReport> {
     let mut best: Option<Staged> = None;
     let mut last_err = None;
     for k in AUTO_K {
-        match convex_stage(set, &TrainOptions { k, ..opts.clone() }) {
+        // A K can only win with a score below the best so far: its candidates are scored
+        // against that bound.
+        let bound = best.as_ref().map_or(f64::INFINITY, |b| b.score);
+        match convex_stage(set, &TrainOptions { k, ..opts.clone() }, bound) {
             Ok(st) => {
                 if best.as_ref().is_none_or(|b| st.score < b.score) {
                     best = Some(st);
@@ -895,8 +928,10 @@ struct Staged {
     solves: usize,
 }
 
-/// Steps 1–4 of the module docs for `opts.k`.
-fn convex_stage(set: &DemoSet, opts: &TrainOptions) -> Result<Staged> {
+/// Steps 1–4 of the module docs for `opts.k`. Only a score below `bound` is needed: the
+/// result's `score` is exact when it is below `bound`, and +∞ or some value at or above
+/// `bound` otherwise.
+fn convex_stage(set: &DemoSet, opts: &TrainOptions, bound: f64) -> Result<Staged> {
     check_opts(opts)?;
     if set.dim() > 16 {
         return Err(LearnerError::InvalidSetting { what: format!("dimension {} > 16 is not supported", set.dim()) });
@@ -905,7 +940,7 @@ fn convex_stage(set: &DemoSet, opts: &TrainOptions) -> Result<Staged> {
     let gmm = em_on(&n, opts)?;
     let gating = gmm.gating(0..n.d)?;
     let h: Vec<Vec<f64>> = n.x.iter().map(|x| gating.weights(x)).collect();
-    let mut cx = Convex { n: &n, h, k: opts.k, gamma: opts.gamma, eps: opts.eps, ridge: 1e-6, solves: 0 };
+    let mut cx = Convex { n: &n, h, k: opts.k, gamma: opts.gamma, eps: opts.eps, ridge: 1e-6, solves: 0, a_ls: None };
     let gmr = gmm.gmr(0..n.d, n.d..2 * n.d)?;
     // EM/GMR cost (affine maps b_k ≠ −A_k x*, so evaluate the GMR directly)
     let cost_em = {
@@ -927,12 +962,12 @@ fn convex_stage(set: &DemoSet, opts: &TrainOptions) -> Result<Staged> {
             best_cost = c1;
         }
     }
-    let mut best_score = trajectory_score(&norm_model(&n, &gmm, opts.gamma, &best_m, &best_a)?, &n);
+    let mut best_score = trajectory_score(&norm_model(&n, &gmm, opts.gamma, &best_m, &best_a)?, &n, bound);
     if matches!(opts.refine, Refine::Trajectory | Refine::Gradient) {
         for (i, mc) in metric_candidates(&m0).into_iter().enumerate() {
             let Ok(ac) = cx.a_step(&mc) else { continue };
             let model = norm_model(&n, &gmm, opts.gamma, &mc, &ac)?;
-            let sc = trajectory_score(&model, &n);
+            let sc = trajectory_score(&model, &n, best_score.min(bound));
             if sc < best_score {
                 best_score = sc;
                 best_cost = cx.cost(&ac);
@@ -952,7 +987,7 @@ fn gradient_stage(st: &mut Staged, opts: &TrainOptions) -> Result<()> {
         let mut model = norm_model(&st.n, &g2, opts.gamma, &st.m, &a2)?;
         model.warp = w2.clone();
         model.rebuild()?;
-        let sc = trajectory_score(&model, &st.n);
+        let sc = trajectory_score(&model, &st.n, f64::INFINITY);
         if sc < st.score {
             st.score = sc;
             st.cost = cx_cost_with(&st.n, &model);

@@ -33,6 +33,8 @@
 //! assert!(r.loss <= before);
 //! ```
 
+use crate::dim::{Dim, Dynamic, Fixed};
+use crate::gmm::exp_or_zero;
 use crate::warp::Warp;
 use nalgebra::DMatrix;
 
@@ -106,6 +108,7 @@ pub struct Refined {
 }
 
 /// Scratch buffers of one field evaluation, kept for the backward pass.
+#[derive(Default)]
 struct Eval {
     /// `x − μ_k`, flat K × d.
     u: Vec<f64>,
@@ -125,6 +128,30 @@ impl Eval {
     fn new(k: usize, d: usize) -> Self {
         Eval { u: vec![0.0; k * d], w: vec![0.0; k * d], pu: vec![0.0; k * d], h: vec![0.0; k], y: vec![0.0; k * d], f: vec![0.0; d] }
     }
+}
+
+/// Buffers of [`Field::loss_grad`], kept across demos and Adam iterations so that a loss
+/// evaluation allocates nothing once they have grown.
+#[derive(Default)]
+struct Work {
+    /// The field evaluations along the current demo's rollout, one per Euler step: the backward
+    /// pass differentiates through exactly these.
+    evals: Vec<Eval>,
+    /// The evaluation of the velocity term.
+    e: Eval,
+    /// Warped demo points, flat.
+    tz: Vec<f64>,
+    /// `∂ℓ/∂z` at the warped demo points, flat.
+    gz: Vec<f64>,
+    /// Rollout states, flat.
+    zs: Vec<f64>,
+    /// The warp's tape of every demo point ([`Warp::forward_norm_taped`]).
+    tape: Vec<f64>,
+    /// The adjoint `λ_t`.
+    lam: Vec<f64>,
+    /// The vector of a vector–Jacobian product, and its `Jᵀ v`.
+    v: Vec<f64>,
+    jt: Vec<f64>,
 }
 
 impl Field {
@@ -216,15 +243,19 @@ impl Field {
     }
 
     fn to_vec(&self) -> Vec<f64> {
-        let mut v = Vec::with_capacity(self.n_params());
-        v.extend(&self.c);
-        v.extend(&self.mu);
-        v.extend(&self.r);
-        v.extend(&self.a);
-        if let Some(w) = &self.warp {
-            v.extend(w.weights());
-        }
+        let mut v = vec![0.0; self.n_params()];
+        self.write_to(&mut v);
         v
+    }
+
+    /// The parameter vector into `v` (length [`Field::n_params`]).
+    fn write_to(&self, v: &mut [f64]) {
+        let mut off = 0;
+        let warp = self.warp.iter().flat_map(|w| &w.layers).map(|l| &l.w[..]);
+        for part in [&self.c[..], &self.mu, &self.r, &self.a].into_iter().chain(warp) {
+            v[off..off + part.len()].copy_from_slice(part);
+            off += part.len();
+        }
     }
 
     fn set_from(&mut self, v: &[f64]) {
@@ -242,17 +273,18 @@ impl Field {
         }
     }
 
-    /// Evaluate `f(x)` keeping the intermediates.
-    fn eval(&self, x: &[f64], e: &mut Eval) {
-        let (k, d) = (self.k, self.d);
+    /// Evaluate `f(x)` keeping the intermediates (`dim` is `self.d`).
+    #[inline(always)]
+    fn eval<D: Dim>(&self, dim: D, x: &[f64], e: &mut Eval) {
+        let d = dim.get();
+        let x = &x[..d];
         let mut smax = f64::NEG_INFINITY;
-        for kk in 0..k {
-            let u = &mut e.u[kk * d..(kk + 1) * d];
+        let per_k = self.mu.chunks_exact(d).zip(self.r.chunks_exact(d * d)).zip(self.c.iter());
+        let out = e.u.chunks_exact_mut(d).zip(e.w.chunks_exact_mut(d)).zip(e.pu.chunks_exact_mut(d)).zip(e.h.iter_mut());
+        for (((mu, r), ck), (((u, w), pu), hk)) in per_k.zip(out) {
             for i in 0..d {
-                u[i] = x[i] - self.mu[kk * d + i];
+                u[i] = x[i] - mu[i];
             }
-            let r = &self.r[kk * d * d..(kk + 1) * d * d];
-            let w = &mut e.w[kk * d..(kk + 1) * d];
             for i in 0..d {
                 let mut s = 0.0;
                 for j in 0..d {
@@ -260,7 +292,6 @@ impl Field {
                 }
                 w[i] = s;
             }
-            let pu = &mut e.pu[kk * d..(kk + 1) * d];
             let mut q = 0.0;
             for j in 0..d {
                 let mut s = PRECISION_FLOOR * u[j];
@@ -270,72 +301,75 @@ impl Field {
                 pu[j] = s;
                 q += u[j] * s;
             }
-            let s = self.c[kk] - 0.5 * q;
-            e.h[kk] = s;
+            let s = ck - 0.5 * q;
+            *hk = s;
             smax = smax.max(s);
         }
         let mut z = 0.0;
         for hk in e.h.iter_mut() {
-            *hk = (*hk - smax).exp();
+            *hk = exp_or_zero(*hk - smax);
             z += *hk;
         }
         for hk in e.h.iter_mut() {
             *hk /= z;
         }
-        e.f.iter_mut().for_each(|v| *v = 0.0);
-        for kk in 0..k {
-            let a = &self.a[kk * d * d..(kk + 1) * d * d];
+        let f = &mut e.f[..d];
+        f.iter_mut().for_each(|v| *v = 0.0);
+        for ((a, y), &hk) in self.a.chunks_exact(d * d).zip(e.y.chunks_exact_mut(d)).zip(&e.h) {
             for i in 0..d {
                 let mut s = 0.0;
                 for j in 0..d {
                     s += a[i * d + j] * x[j];
                 }
-                e.y[kk * d + i] = s;
-                e.f[i] += e.h[kk] * s;
+                y[i] = s;
+                f[i] += hk * s;
             }
         }
     }
 
-    /// Backward through one evaluation at `x`: accumulate `vᵀ ∂f/∂θ` into `g` and, if asked,
-    /// `Jᵀ v` into `jt`.
-    fn vjp(&self, x: &[f64], e: &Eval, v: &[f64], g: &mut [f64], jt: Option<&mut [f64]>) {
-        let (k, d) = (self.k, self.d);
-        let (oc, omu, or, oa) = (0, k, k + k * d, k + k * d + k * d * d);
-        let mut jt = jt;
-        if let Some(j) = jt.as_deref_mut() {
-            j.iter_mut().for_each(|t| *t = 0.0);
-        }
+    /// Backward through one evaluation at `x`: accumulate `vᵀ ∂f/∂θ` into `g` and `Jᵀ v` into
+    /// `jt`.
+    #[inline(always)]
+    fn vjp<D: Dim>(&self, dim: D, x: &[f64], e: &Eval, v: &[f64], g: &mut [f64], jt: &mut [f64]) {
+        let (k, d) = (self.k, dim.get());
+        let (x, v, jt, f) = (&x[..d], &v[..d], &mut jt[..d], &e.f[..d]);
+        let (gc, rest) = g.split_at_mut(k);
+        let (gmu, rest) = rest.split_at_mut(k * d);
+        let (gr, ga) = rest.split_at_mut(k * d * d);
+        jt.iter_mut().for_each(|t| *t = 0.0);
         for kk in 0..k {
             let hk = e.h[kk];
+            let y = &e.y[kk * d..(kk + 1) * d];
             // σ_k = h_k vᵀ(y_k − f)
             let mut sig = 0.0;
             for i in 0..d {
-                sig += v[i] * (e.y[kk * d + i] - e.f[i]);
+                sig += v[i] * (y[i] - f[i]);
             }
             sig *= hk;
-            g[oc + kk] += sig;
+            gc[kk] += sig;
             let u = &e.u[kk * d..(kk + 1) * d];
             let w = &e.w[kk * d..(kk + 1) * d];
             let pu = &e.pu[kk * d..(kk + 1) * d];
+            let gmu = &mut gmu[kk * d..(kk + 1) * d];
             for i in 0..d {
-                g[omu + kk * d + i] += sig * pu[i];
+                gmu[i] += sig * pu[i];
             }
+            let gr = &mut gr[kk * d * d..(kk + 1) * d * d];
+            let ga = &mut ga[kk * d * d..(kk + 1) * d * d];
             for i in 0..d {
                 for j in 0..d {
-                    g[or + kk * d * d + i * d + j] -= sig * w[i] * u[j];
-                    g[oa + kk * d * d + i * d + j] += hk * v[i] * x[j];
+                    gr[i * d + j] -= sig * w[i] * u[j];
+                    ga[i * d + j] += hk * v[i] * x[j];
                 }
             }
-            if let Some(jt) = jt.as_deref_mut() {
-                let a = &self.a[kk * d * d..(kk + 1) * d * d];
-                for j in 0..d {
-                    let mut s = 0.0;
-                    for i in 0..d {
-                        s += a[i * d + j] * v[i];
-                    }
-                    // Σ h_k A_kᵀ v + Σ σ_k g_k with g_k = −P_k u_k
-                    jt[j] += hk * s - sig * pu[j];
+            let a = &self.a[kk * d * d..(kk + 1) * d * d];
+            for j in 0..d {
+                let mut s = 0.0;
+                for i in 0..d {
+                    s += a[i * d + j] * v[i];
                 }
+                // Σ h_k A_kᵀ v + Σ σ_k g_k with g_k = −P_k u_k
+                jt[j] += hk * s - sig * pu[j];
             }
         }
     }
@@ -343,52 +377,69 @@ impl Field {
     /// The loss of [`refine`] (no gradient).
     pub fn loss(&self, t: &Target, s: &RefineSettings) -> f64 {
         let mut g = vec![0.0; self.n_params()];
-        self.loss_grad(t, s, &mut g, false)
+        self.loss_grad(t, s, &mut g, false, &mut Work::default())
     }
 
     /// Loss, and its gradient into `g` when `want_grad`. With a warp the rollout runs in
     /// `z = φ(x)`: targets are the warped demo points, and gradients flow into φ through them.
-    fn loss_grad(&self, t: &Target, s: &RefineSettings, g: &mut [f64], want_grad: bool) -> f64 {
-        let d = self.d;
+    fn loss_grad(&self, t: &Target, s: &RefineSettings, g: &mut [f64], want_grad: bool, wk: &mut Work) -> f64 {
+        match self.d {
+            2 => self.loss_grad_d(Fixed::<2>, t, s, g, want_grad, wk),
+            3 => self.loss_grad_d(Fixed::<3>, t, s, g, want_grad, wk),
+            d => self.loss_grad_d(Dynamic(d), t, s, g, want_grad, wk),
+        }
+    }
+
+    fn loss_grad_d<D: Dim>(&self, dim: D, t: &Target, s: &RefineSettings, g: &mut [f64], want_grad: bool, wk: &mut Work) -> f64 {
+        let d = dim.get();
         g.iter_mut().for_each(|v| *v = 0.0);
         let nf = self.n_field_params();
-        let mut e = Eval::new(self.k, d);
+        let tape_len = self.warp.as_ref().map_or(0, |w| w.tape_len());
+        let Work { evals, e, tz, gz, zs, tape, lam, v, jt } = wk;
+        for b in [&mut *lam, &mut *v, &mut *jt] {
+            b.resize(d, 0.0);
+        }
+        if e.h.len() != self.k || e.f.len() != d {
+            *e = Eval::new(self.k, d);
+            evals.clear();
+        }
         let mut total = 0.0;
         let nd = t.demos.len().max(1) as f64;
-        let mut zs: Vec<f64> = Vec::new();
-        let mut lam = vec![0.0; d];
-        let mut v = vec![0.0; d];
-        let mut jt = vec![0.0; d];
-        let mut scratch = Vec::new();
         for (demo, &dt) in t.demos.iter().zip(&t.dt) {
             let n = demo.len();
             if n < 2 {
                 continue;
             }
-            // warped demo points
-            let mut tz: Vec<f64> = Vec::with_capacity(n * d);
-            for p in demo {
-                let mut y = p.clone();
+            // warped demo points (and what the backward pass of φ needs)
+            tz.clear();
+            tape.resize(n * tape_len, 0.0);
+            for (tt, p) in demo.iter().enumerate() {
+                tz.extend_from_slice(p);
                 if let Some(w) = &self.warp {
-                    w.forward_norm(&mut y);
+                    w.forward_norm_taped(&mut tz[tt * d..(tt + 1) * d], &mut tape[tt * tape_len..(tt + 1) * tape_len]);
                 }
-                tz.extend_from_slice(&y);
             }
-            let mut gz = vec![0.0; n * d];
+            gz.clear();
+            gz.resize(n * d, 0.0);
             let steps = n - 1 + (s.tail * n as f64).round() as usize;
             let wgt = 1.0 / (nd * steps as f64);
+            // Euler rollout; every step's evaluation is kept for the backward pass.
+            while evals.len() < steps {
+                evals.push(Eval::new(self.k, d));
+            }
             zs.clear();
             zs.extend_from_slice(&tz[..d]);
-            let mut z = tz[..d].to_vec();
-            for _ in 0..steps {
-                self.eval(&z, &mut e);
+            for tt in 0..steps {
+                let ev = &mut evals[tt];
+                self.eval(dim, &zs[tt * d..(tt + 1) * d], ev);
+                zs.extend_from_within(tt * d..(tt + 1) * d);
+                let z = &mut zs[(tt + 1) * d..];
                 for i in 0..d {
-                    z[i] += dt * e.f[i];
+                    z[i] += dt * ev.f[i];
                 }
                 if z.iter().any(|q| !q.is_finite() || q.abs() > 1e6) {
                     return f64::INFINITY;
                 }
-                zs.extend_from_slice(&z);
             }
             let target = |tt: usize, i: usize| if tt < n { tz[tt * d + i] } else { 0.0 };
             for tt in 1..=steps {
@@ -400,14 +451,14 @@ impl Field {
             let vw = s.velocity_weight / (nd * (n - 1) as f64);
             for tt in 0..n - 1 {
                 let zt = &tz[tt * d..(tt + 1) * d];
-                self.eval(zt, &mut e);
+                self.eval(dim, zt, e);
                 for i in 0..d {
                     let r = e.f[i] - (tz[(tt + 1) * d + i] - zt[i]) / dt;
                     total += vw * r * r;
                     v[i] = 2.0 * vw * r;
                 }
                 if want_grad && vw > 0.0 {
-                    self.vjp(zt, &e, &v, &mut g[..nf], Some(&mut jt));
+                    self.vjp(dim, zt, e, v, &mut g[..nf], jt);
                     for i in 0..d {
                         gz[tt * d + i] += jt[i] + v[i] / dt;
                         gz[(tt + 1) * d + i] -= v[i] / dt;
@@ -428,11 +479,10 @@ impl Field {
             }
             for tt in (0..steps).rev() {
                 let zt = &zs[tt * d..(tt + 1) * d];
-                self.eval(zt, &mut e);
                 for i in 0..d {
                     v[i] = dt * lam[i];
                 }
-                self.vjp(zt, &e, &v, &mut g[..nf], Some(&mut jt));
+                self.vjp(dim, zt, &evals[tt], v, &mut g[..nf], jt);
                 for i in 0..d {
                     lam[i] += jt[i];
                 }
@@ -451,13 +501,13 @@ impl Field {
                 }
             }
             if let Some(w) = &self.warp {
-                for (tt, p) in demo.iter().enumerate() {
-                    w.vjp_weights_norm(p, &mut gz[tt * d..(tt + 1) * d], &mut g[nf..], &mut scratch);
+                for tt in 0..n {
+                    w.vjp_weights_taped(&tape[tt * tape_len..(tt + 1) * tape_len], &mut gz[tt * d..(tt + 1) * d], &mut g[nf..]);
                 }
             }
         }
         if let Some(w) = &self.warp {
-            for (i, wi) in w.weights().iter().enumerate() {
+            for (i, wi) in w.layers.iter().flat_map(|l| &l.w).enumerate() {
                 total += s.warp_ridge * wi * wi;
                 g[nf + i] += 2.0 * s.warp_ridge * wi;
             }
@@ -506,12 +556,14 @@ pub fn refine(start: &Field, l: &DMatrix<f64>, gamma: f64, t: &Target, s: &Refin
     cur.project(l, &l_inv, cap);
     let np = cur.n_params();
     let mut g = vec![0.0; np];
-    let initial_loss = cur.loss_grad(t, s, &mut g, true);
-    let mut best = (cur.clone(), initial_loss);
+    let mut wk = Work::default();
+    let initial_loss = cur.loss_grad(t, s, &mut g, true, &mut wk);
     let (b1, b2, eps) = (0.9, 0.999, 1e-12);
     let mut m1 = vec![0.0; np];
     let mut m2 = vec![0.0; np];
     let mut theta = cur.to_vec();
+    // The best iterate, as its parameter vector (`theta` always holds `cur`'s).
+    let mut best = (theta.clone(), initial_loss);
     let mut loss = initial_loss;
     let mut it = 0;
     let mut step = s.step;
@@ -519,12 +571,12 @@ pub fn refine(start: &Field, l: &DMatrix<f64>, gamma: f64, t: &Target, s: &Refin
         it += 1;
         if !loss.is_finite() {
             // Diverged (the Euler rollout left the data region): back to the best, smaller steps.
-            cur = best.0.clone();
-            theta = cur.to_vec();
+            theta.copy_from_slice(&best.0);
+            cur.set_from(&theta);
             step *= 0.5;
             m1.iter_mut().for_each(|v| *v = 0.0);
             m2.iter_mut().for_each(|v| *v = 0.0);
-            loss = cur.loss_grad(t, s, &mut g, true);
+            loss = cur.loss_grad(t, s, &mut g, true, &mut wk);
             continue;
         }
         for i in 0..np {
@@ -536,13 +588,15 @@ pub fn refine(start: &Field, l: &DMatrix<f64>, gamma: f64, t: &Target, s: &Refin
         }
         cur.set_from(&theta);
         cur.project(l, &l_inv, cap);
-        theta = cur.to_vec();
-        loss = cur.loss_grad(t, s, &mut g, true);
+        cur.write_to(&mut theta);
+        loss = cur.loss_grad(t, s, &mut g, true, &mut wk);
         if loss < best.1 {
-            best = (cur.clone(), loss);
+            best.0.copy_from_slice(&theta);
+            best.1 = loss;
         }
     }
-    Refined { field: best.0, loss: best.1, initial_loss, iterations: it }
+    cur.set_from(&best.0);
+    Refined { field: cur, loss: best.1, initial_loss, iterations: it }
 }
 
 #[cfg(test)]
@@ -593,7 +647,7 @@ mod tests {
         let t = demo_target();
         let s = RefineSettings::default();
         let mut g = vec![0.0; f.n_params()];
-        f.loss_grad(&t, &s, &mut g, true);
+        f.loss_grad(&t, &s, &mut g, true, &mut Work::default());
         let theta = f.to_vec();
         for i in 0..theta.len() {
             let h = 1e-6;
@@ -635,8 +689,8 @@ mod tests {
         let mut e1 = Eval::new(3, 2);
         let mut e2 = Eval::new(3, 2);
         for x in [[0.3, -0.2], [1.0, 0.5], [-0.4, 0.9]] {
-            f.eval(&x, &mut e1);
-            g.eval(&x, &mut e2);
+            f.eval(Dynamic(2), &x, &mut e1);
+            g.eval(Dynamic(2), &x, &mut e2);
             for i in 0..2 {
                 assert!((e1.f[i] - e2.f[i]).abs() < 1e-9, "{:?} vs {:?}", e1.f, e2.f);
             }

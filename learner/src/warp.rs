@@ -68,30 +68,20 @@ pub struct Warp {
     pub layers: Vec<Layer>,
 }
 
-/// Bump values at one point (the training-side table; [`Layer::eval`] avoids it).
+/// Bump values at one point.
 struct Basis {
     n: usize,
     p: [f64; MAX_BUMPS],
 }
 
 impl Layer {
-    /// Bump values at `x` (or at the goal when `zero`).
-    #[inline]
-    fn basis(&self, x: &[f64], zero: bool) -> Basis {
+    /// Bump values `ψ_m(0)` at the goal.
+    fn basis_at_goal(&self) -> Basis {
         let inv_s2 = 1.0 / (self.sigma * self.sigma);
-        let mut u = [0.0f64; 2];
-        let mut q = 0;
-        for (i, &xi) in x.iter().enumerate() {
-            if i != self.j && q < 2 {
-                u[q] = if zero { 0.0 } else { xi };
-                q += 1;
-            }
-        }
         let mut e = [[1.0f64; MAX_PER_AXIS]; 2];
         for (q, ax) in self.axes.iter().enumerate() {
             for (a, &c) in ax.iter().enumerate() {
-                let dd = u[q] - c;
-                e[q][a] = (-0.5 * dd * dd * inv_s2).exp();
+                e[q][a] = (-0.5 * c * c * inv_s2).exp();
             }
         }
         let n0 = self.axes.first().map_or(1, |a| a.len());
@@ -105,20 +95,11 @@ impl Layer {
         Basis { n: n0 * n1, p }
     }
 
-    /// `ψ_m(0)`, cached when prepared.
+    /// `t(u)`; into `grad` (length d, zero at j), `∇_x t`; into `dpsi` (one per weight), the
+    /// bump values `ψ_m(u) − ψ_m(0)`. The hot path of `f(x)`: one `exp` per axis point, no bump
+    /// table (`dpsi` is for training's backward pass).
     #[inline]
-    fn psi0(&self, m: usize, x: &[f64]) -> f64 {
-        if self.psi0.len() == self.w.len() {
-            self.psi0[m]
-        } else {
-            self.basis(x, true).p[m]
-        }
-    }
-
-    /// `t(u)` and, into `grad` (length d, zero at j), `∇_x t`. The hot path of `f(x)`: one
-    /// `exp` per axis point, no bump table.
-    #[inline]
-    fn eval(&self, x: &[f64], grad: Option<&mut [f64]>) -> f64 {
+    fn eval(&self, x: &[f64], grad: Option<&mut [f64]>, mut dpsi: Option<&mut [f64]>) -> f64 {
         let inv_s2 = 1.0 / (self.sigma * self.sigma);
         let mut u = [0.0f64; 2];
         let mut q = 0;
@@ -139,20 +120,29 @@ impl Layer {
         }
         let n0 = self.axes.first().map_or(1, |a| a.len());
         let n1 = self.axes.get(1).map_or(1, |a| a.len());
-        let cached = self.psi0.len() == self.w.len();
+        let at_goal;
+        let psi0: &[f64] = if self.psi0.len() == self.w.len() {
+            &self.psi0
+        } else {
+            at_goal = self.basis_at_goal();
+            &at_goal.p[..self.w.len()]
+        };
+        let (e0, r0) = (&e[0][..n0], &r[0][..n0]);
         let mut t = 0.0;
         let (mut g0, mut g1) = (0.0, 0.0);
-        for b in 0..n1 {
+        for (b, (wb, pb)) in self.w.chunks_exact(n0).zip(psi0.chunks_exact(n0)).enumerate().take(n1) {
             let (e1, r1) = (e[1][b], r[1][b]);
             let mut gb = 0.0;
             for a in 0..n0 {
-                let m = b * n0 + a;
-                let wm = self.w[m];
-                let p = e[0][a] * e1;
-                let p0 = if cached { self.psi0[m] } else { self.psi0(m, x) };
-                t += wm * (p - p0);
+                let wm = wb[a];
+                let p = e0[a] * e1;
+                let dp = p - pb[a];
+                if let Some(out) = dpsi.as_deref_mut() {
+                    out[b * n0 + a] = dp;
+                }
+                t += wm * dp;
                 let wp = wm * p;
-                g0 += wp * r[0][a];
+                g0 += wp * r0[a];
                 gb += wp;
             }
             g1 += gb * r1;
@@ -203,10 +193,8 @@ impl Warp {
 
     /// Cache the constant bump values `ψ_m(0)` (call after deserialising).
     pub fn prepare(&mut self) {
-        let d = self.d;
-        let zero = vec![0.0; d];
         for l in &mut self.layers {
-            let bs = l.basis(&zero, true);
+            let bs = l.basis_at_goal();
             l.psi0 = bs.p[..bs.n.min(l.w.len())].to_vec();
         }
     }
@@ -250,7 +238,7 @@ impl Warp {
     /// `φ̃` on normalised coordinates, in place.
     pub fn forward_norm(&self, x: &mut [f64]) {
         for l in &self.layers {
-            let t = l.eval(x, None);
+            let t = l.eval(x, None, None);
             x[l.j] += t;
         }
     }
@@ -266,7 +254,7 @@ impl Warp {
     pub fn invert(&self, z: &[f64]) -> Vec<f64> {
         let mut y: Vec<f64> = z.iter().zip(&self.centre).map(|(a, c)| (a - c) / self.scale).collect();
         for l in self.layers.iter().rev() {
-            let t = l.eval(&y, None);
+            let t = l.eval(&y, None, None);
             y[l.j] -= t;
         }
         y.iter().zip(&self.centre).map(|(a, c)| c + self.scale * a).collect()
@@ -292,7 +280,7 @@ impl Warp {
             y[i] = (x[i] - self.centre[i]) / self.scale;
         }
         for (li, l) in self.layers.iter().enumerate() {
-            let t = l.eval(&y[..d], Some(&mut grads[li * d..(li + 1) * d]));
+            let t = l.eval(&y[..d], Some(&mut grads[li * d..(li + 1) * d]), None);
             y[l.j] += t;
         }
         let mut z = [0.0f64; 16];
@@ -311,30 +299,43 @@ impl Warp {
         }
     }
 
-    /// Backward pass of `φ̃` at normalised `x`: given `∂L/∂z` in `gz` (destroyed), add
-    /// `∂L/∂w` into `gw` (flat over layers, in order).
-    pub fn vjp_weights_norm(&self, x: &[f64], gz: &mut [f64], gw: &mut [f64], scratch: &mut Vec<f64>) {
+    /// Length of one point's record in [`Warp::forward_norm_taped`].
+    pub fn tape_len(&self) -> usize {
+        self.layers.iter().map(|l| l.w.len() + self.d).sum()
+    }
+
+    /// [`Warp::forward_norm`], also recording into `tape` (length [`Warp::tape_len`]) what the
+    /// backward pass needs of every layer at its input: the bump values `ψ_m − ψ_m(0)` and
+    /// `∇t`. Training warps each demo point once per loss evaluation and differentiates through
+    /// the same layer evaluations instead of recomputing them.
+    pub fn forward_norm_taped(&self, x: &mut [f64], tape: &mut [f64]) {
         let d = self.d;
-        // forward, keeping every layer's input
-        scratch.clear();
-        let mut y = x.to_vec();
+        let mut off = 0;
         for l in &self.layers {
-            scratch.extend_from_slice(&y);
-            let t = l.eval(&y, None);
-            y[l.j] += t;
+            let nw = l.w.len();
+            let (dpsi, rest) = tape[off..off + nw + d].split_at_mut(nw);
+            let t = l.eval(x, Some(rest), Some(dpsi));
+            x[l.j] += t;
+            off += nw + d;
         }
+    }
+
+    /// Backward pass of `φ̃` through a point's `tape` from [`Warp::forward_norm_taped`]: given
+    /// `∂L/∂z` in `gz` (destroyed), add `∂L/∂w` into `gw` (flat over layers, in order).
+    pub fn vjp_weights_taped(&self, tape: &[f64], gz: &mut [f64], gw: &mut [f64]) {
+        let d = self.d;
         let mut off = self.n_weights();
-        let mut g = vec![0.0; d];
-        for (li, l) in self.layers.iter().enumerate().rev() {
-            off -= l.w.len();
-            let xin = &scratch[li * d..(li + 1) * d];
+        let mut toff = tape.len();
+        for l in self.layers.iter().rev() {
+            let nw = l.w.len();
+            off -= nw;
+            toff -= nw + d;
+            let (dpsi, g) = tape[toff..toff + nw + d].split_at(nw);
             let gj = gz[l.j];
             if gj != 0.0 {
-                let bs = l.basis(xin, false);
-                for m in 0..bs.n {
-                    gw[off + m] += gj * (bs.p[m] - l.psi0(m, xin));
+                for m in 0..nw {
+                    gw[off + m] += gj * dpsi[m];
                 }
-                l.eval(xin, Some(&mut g));
                 for i in 0..d {
                     gz[i] += gj * g[i];
                 }
@@ -418,7 +419,11 @@ mod tests {
         };
         let mut gw = vec![0.0; w.n_weights()];
         let mut gz = c.to_vec();
-        w.vjp_weights_norm(&x, &mut gz, &mut gw, &mut Vec::new());
+        let mut tape = vec![0.0; w.tape_len()];
+        let mut y = x.to_vec();
+        w.forward_norm_taped(&mut y, &mut tape);
+        assert_eq!(y, { let mut f = x.to_vec(); w.forward_norm(&mut f); f });
+        w.vjp_weights_taped(&tape, &mut gz, &mut gw);
         let base = w.weights();
         for i in 0..base.len() {
             let mut p = w.clone();

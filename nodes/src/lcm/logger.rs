@@ -5,8 +5,10 @@
 //! change it, so whenever its main thread is descheduled on a busy host LCM's receive thread
 //! drops what does not fit. We preload `liblcm_queue_shim.so` (crate `tools/lcm-queue-shim`),
 //! which wraps `lcm_subscribe` and gives the subscription a queue of 2^20 messages (the same
-//! capacity [`super::Lcm`] sets on our own subscriptions). As root, the logger also runs at
-//! nice −15, so it keeps up instead of queueing.
+//! capacity [`super::Lcm`] sets on our own subscriptions). It runs at the default priority: with
+//! that queue and the socket buffer it catches up after being descheduled, and raised above the
+//! nodes (it used to run at nice −15 as root) it preempted the lockstep chain on every datagram,
+//! which cost the default lab session about 15 % of its wall clock.
 //!
 //! ```no_run
 //! # use std::path::Path;
@@ -48,18 +50,10 @@ pub fn find_queue_shim(dir: &Path) -> Result<PathBuf, String> {
 }
 
 /// `lcm-logger` recording `url` into `path` (overwriting it, quiet, stdout discarded), with
-/// `shim` (from [`find_queue_shim`]) preloaded ahead of any `LD_PRELOAD` already set, and as
-/// root at nice −15. The caller spawns it and stops it with SIGINT (which flushes the log).
+/// `shim` (from [`find_queue_shim`]) preloaded ahead of any `LD_PRELOAD` already set. The caller
+/// spawns it and stops it with SIGINT (which flushes the log).
 pub fn logger_command(url: &str, path: &Path, shim: &Path) -> Command {
-    // SAFETY: geteuid has no preconditions.
-    let root = unsafe { libc::geteuid() } == 0;
-    let mut c = if root {
-        let mut c = Command::new("nice");
-        c.args(["-n", "-15", "lcm-logger"]);
-        c
-    } else {
-        Command::new("lcm-logger")
-    };
+    let mut c = Command::new("lcm-logger");
     c.env("LD_PRELOAD", preload_value(shim, std::env::var_os("LD_PRELOAD")));
     c.arg(format!("--lcm-url={url}")).args(["-f", "-q"]).arg(path).stdout(Stdio::null());
     c

@@ -9,8 +9,7 @@
 //! `lcm-logger` 1.3.1 keeps LCM's default 30-message subscription queue, so on a busy host it
 //! used to drop messages whenever it was descheduled (5–40 of ~4,000 in some runs). It is started
 //! with `liblcm_queue_shim.so` (crate `tools/lcm-queue-shim`, built next to `cdsp`) preloaded,
-//! which raises that queue to 2^20 messages, and as root at nice −15
-//! (`nodes::lcm::logger::logger_command`); without the shim `cdsp lab` refuses to start. So
+//! which raises that queue to 2^20 messages (`nodes::lcm::logger::logger_command`); without the shim `cdsp lab` refuses to start. So
 //! `session.lcmlog` holds every message, and in lockstep two runs of one seed log the same
 //! payloads on every channel. With `--record` a lockstep session recorder node also writes every
 //! lab channel into `DIR/session.recorded.lcmlog`, stamped with simulated time (the driver waits
