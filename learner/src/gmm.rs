@@ -105,12 +105,15 @@ fn mahal(l: &[f64], v: &mut [f64]) -> f64 {
 /// Below this, `exp` rounds to exactly 0 (the smallest subnormal is `e^−744.4`).
 const EXP_ZERO_BELOW: f64 = -746.0;
 
-/// `eˣ`, without the libm call (and its underflow handling) where the result is exactly 0:
-/// the same value. Components far from a sample give such arguments often.
+/// `eˣ`, without the libm call where the result is exactly 0 or 1: the same value. The
+/// softmax-style sums call it with `x − max`, so one argument of each sum is 0, and components
+/// far from a sample give arguments below the underflow often.
 #[inline]
-pub(crate) fn exp_or_zero(x: f64) -> f64 {
+pub(crate) fn exp_shortcut(x: f64) -> f64 {
     if x < EXP_ZERO_BELOW {
         0.0
+    } else if x == 0.0 {
+        1.0
     } else {
         x.exp()
     }
@@ -121,7 +124,7 @@ fn log_sum_exp(v: &[f64]) -> f64 {
     if !m.is_finite() {
         return m;
     }
-    m + v.iter().map(|x| exp_or_zero(x - m)).sum::<f64>().ln()
+    m + v.iter().map(|x| exp_shortcut(x - m)).sum::<f64>().ln()
 }
 
 impl Gmm {
@@ -364,7 +367,7 @@ impl Gating {
         let m = out.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         let mut s = 0.0;
         for w in out.iter_mut() {
-            *w = exp_or_zero(*w - m);
+            *w = exp_shortcut(*w - m);
             s += *w;
         }
         let inv = 1.0 / s;
@@ -661,7 +664,7 @@ fn em_from_d<D: Dim>(dim: D, data: &DMatrix<f64>, z: &[f64], mut g: Gmm, var: &[
             let lse = log_sum_exp(&lj);
             ll += lse;
             for j in 0..k {
-                resp_r[j] = exp_or_zero(lj[j] - lse);
+                resp_r[j] = exp_shortcut(lj[j] - lse);
             }
         }
         if !ll.is_finite() {

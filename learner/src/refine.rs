@@ -34,7 +34,7 @@
 //! ```
 
 use crate::dim::{Dim, Dynamic, Fixed};
-use crate::gmm::exp_or_zero;
+use crate::gmm::exp_shortcut;
 use crate::warp::Warp;
 use nalgebra::DMatrix;
 
@@ -307,7 +307,7 @@ impl Field {
         }
         let mut z = 0.0;
         for hk in e.h.iter_mut() {
-            *hk = exp_or_zero(*hk - smax);
+            *hk = exp_shortcut(*hk - smax);
             z += *hk;
         }
         for hk in e.h.iter_mut() {
