@@ -422,7 +422,7 @@ fn write_status(path: &std::path::Path, node: &str, outputs: &[Outgoing]) {
     let Some(hb) = outputs.iter().rev().find(|o| o.channel == channel) else { return };
     let Ok(h) = lcmtypes::cdsp::Heartbeat::decode(&hb.data) else { return };
     let tmp = path.with_extension("tmp");
-    let line = format!("t = {:.0} s: {}\n", h.utime as f64 * 1e-6, h.status);
+    let line = format!("{}\n", super::heartbeat_line(&h));
     if let Err(e) = std::fs::write(&tmp, line).and_then(|()| std::fs::rename(&tmp, path)) {
         tracing::warn!(node, "cannot write the status file {}: {e}", path.display());
     }

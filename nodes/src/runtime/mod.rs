@@ -116,6 +116,12 @@ pub struct NodeStats {
 /// The timer id the host reserves for heartbeats.
 pub const HEARTBEAT_TIMER: TimerId = TimerId::MAX;
 
+/// One line for a supervisor's progress display: `t = <node clock> s: <status>` (what `cdsp lab`
+/// shows, whether it reads the heartbeat from LCM or from a follower's status file).
+pub fn heartbeat_line(h: &lcmtypes::cdsp::Heartbeat) -> String {
+    format!("t = {:.0} s: {}", h.utime as f64 * 1e-6, h.status)
+}
+
 /// The channel a node's heartbeats go to: one channel per node, so every channel has exactly one
 /// publisher (which the lockstep ordering relies on). `lcm-spy` shows them side by side.
 pub fn heartbeat_channel(node: &str) -> String {

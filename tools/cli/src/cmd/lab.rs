@@ -222,7 +222,7 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
         let st = status.clone();
         lcm.subscribe("HEARTBEAT_DEMONSTRATOR", move |m| {
             if let Ok(h) = cdsp::Heartbeat::decode(&m.data) {
-                *st.lock().unwrap() = format!("t = {:.0} s: {}", h.utime as f64 * 1e-6, h.status);
+                *st.lock().unwrap() = nodes::runtime::heartbeat_line(&h);
             }
         })?;
     }
