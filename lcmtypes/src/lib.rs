@@ -11,7 +11,7 @@
 //!
 //! ```
 //! use lcmtypes::{cdsp, LcmMessage};
-//! let msg = cdsp::SimClock { utime: 1_000_000, tick: 100 };
+//! let msg = cdsp::SimClock::new(1_000_000, 100);
 //! let bytes = msg.encode().unwrap();
 //! assert_eq!(&bytes[..8], &cdsp::SimClock::FINGERPRINT.to_be_bytes());
 //! assert_eq!(cdsp::SimClock::decode(&bytes).unwrap(), msg);
@@ -84,6 +84,13 @@ pub trait LcmMessage: Sized + Clone + PartialEq + std::fmt::Debug + Default {
 }
 
 include!(concat!(env!("OUT_DIR"), "/lcmtypes_generated.rs"));
+
+impl cdsp::SimClock {
+    /// A clock at `utime`, `tick` with no channel counts (warm-up and end ticks, tests).
+    pub fn new(utime: i64, tick: i64) -> Self {
+        Self { utime, tick, num_channels: 0, channels: Vec::new(), counts: Vec::new() }
+    }
+}
 
 /// Types generated from `tests/fixtures/lcm` (LCM's tutorial `exlcm.example_t`, a type with every
 /// primitive and dimension kind, cross-package and recursive types) for the cross-checks.

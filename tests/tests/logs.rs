@@ -14,7 +14,7 @@ fn messages() -> Vec<(String, Vec<u8>)> {
     (0..40)
         .map(|i| {
             if i % 2 == 0 {
-                ("SIM_CLOCK".to_string(), cdsp::SimClock { utime: 1_000 * i, tick: i }.encode().unwrap())
+                ("SIM_CLOCK".to_string(), cdsp::SimClock::new(1_000 * i, i).encode().unwrap())
             } else {
                 let hb = cdsp::Heartbeat {
                     utime: 1_000 * i,

@@ -35,7 +35,7 @@ impl Node for Smoother {
         let m = cdsp::SimClock::decode(data).map_err(|e| e.to_string())?;
         self.received += 1;
         self.acc = (self.acc * 7 + m.tick) % 1_000_003;
-        let out = cdsp::SimClock { utime: ctx.now(), tick: self.acc };
+        let out = cdsp::SimClock::new(ctx.now(), self.acc);
         ctx.publish_raw("DET_OUT", out.encode().unwrap());
         Ok(())
     }
@@ -82,7 +82,7 @@ fn live_record_then_replay_is_byte_identical_twice() {
         let lcm = Lcm::new(&url).unwrap();
         std::thread::sleep(Duration::from_millis(100));
         for i in 0..40 {
-            lcm.publish("DET_IN", &cdsp::SimClock { utime: 0, tick: i }.encode().unwrap()).unwrap();
+            lcm.publish("DET_IN", &cdsp::SimClock::new(0, i).encode().unwrap()).unwrap();
             // Malformed input too: the node must reject it and keep going.
             if i == 20 {
                 lcm.publish("DET_IN", b"not an lcm message").unwrap();

@@ -374,7 +374,7 @@ impl Demonstrator {
                     self.note = format!("report not written: {e}");
                 }
                 self.done = true;
-                Self::publish(ctx, ch::SESSION_END, &cdsp::SimClock { utime: now, tick: 0 });
+                Self::publish(ctx, ch::SESSION_END, &cdsp::SimClock::new(now, 0));
                 ctx.request_stop();
                 true
             }

@@ -26,7 +26,7 @@ impl<N: Node> AnyFollower for (Follower<N>, BTreeSet<String>) {
         self.0.buffer(ch, d)
     }
     fn clock(&mut self, d: &[u8]) -> Vec<Outgoing> {
-        self.0.on_clock(d).map(|s| s.outputs).unwrap_or_default()
+        self.0.on_clock(d).into_iter().flat_map(|s| s.outputs).collect()
     }
 }
 
@@ -88,7 +88,7 @@ pub fn run(session: SessionConfig, seed: u64, max_ticks: i64, data_dir: Option<s
         for f in fs.iter_mut() {
             pending.extend(f.clock(&clock));
         }
-        if let Some(s) = dem.on_clock(&clock) {
+        for s in dem.on_clock(&clock) {
             pending.extend(s.outputs);
         }
         log.extend(pending.iter().cloned());

@@ -4,31 +4,35 @@
 //! `cdsp.sim_ack_t`):
 //! 1. The master (the driver) at tick `n`, time `t`: delivers the messages it buffered during the
 //!    previous tick (canonical order), fires its timers due by `t`, publishes its outputs, then
-//!    publishes `sim_clock_t { utime: t, tick: n }`.
-//! 2. Each follower buffers every message it receives; on `sim_clock_t` it sets its clock to `t`,
-//!    delivers the buffer in canonical order (by channel name, arrival order within a channel),
-//!    fires its timers due by `t`, publishes its outputs, then `sim_ack_t { tick: n, node }`.
-//! 3. The master waits until every expected follower acknowledged tick `n`, then goes to `n + 1`.
+//!    publishes `sim_clock_t { utime: t, tick: n, channels, counts }`: for every channel of the
+//!    session, how many messages were published on it since tick 0, its own of tick `n` included.
+//! 2. Each follower buffers what it receives. On `sim_clock_t` it waits until it holds as many
+//!    messages of each channel it subscribes to as the clock counts, sets its clock to `t`,
+//!    delivers exactly those in canonical order (by channel name, arrival order within a
+//!    channel), fires its timers due by `t`, publishes its outputs, then
+//!    `sim_ack_t { tick: n, node, num_published }`. Later messages wait for their own tick.
+//! 3. The master waits until every follower acknowledged tick `n` *and* every message published
+//!    for it has reached the master itself (it subscribes to every channel, its own come back by
+//!    multicast loop-back; the count is its own publications plus the acks' `num_published`),
+//!    then goes to `n + 1`, whose clock therefore counts all of tick `n`.
+//!
+//! Why this is deterministic across processes: a tick's batch is fixed by the counts in its
+//! clock, not by the order in which datagrams from different senders reach a socket (which the
+//! kernel does not promise: under load, loop-back delivery is deferred to `ksoftirqd` and a
+//! sender migrating between CPUs can have two datagrams overtake each other). What remains
+//! assumed is that one channel's messages, which all come from its one publisher, arrive in the
+//! order they were sent. A lost datagram stops the session with an error
+//! ([`LockstepError::Lost`] at the master, [`LockstepError::Incomplete`] at a follower, after
+//! [`MESSAGE_WAIT`]) instead of silently changing it. A log replayed through [`Follower`] gets
+//! the same batches wherever the logger put the messages.
 //!
 //! Acknowledgements travel one of two ways ([`AckPath`]). [`AckPath::Shared`]: on the session's
-//! own LCM, after the follower's outputs. [`AckPath::Separate`]: on a second LCM (by default the
+//! own LCM. [`AckPath::Separate`] (what the nodes use on udpm): on a second LCM (by default the
 //! session's port + 1, [`ack_url_for`]) that only the master listens to. Every datagram of a
-//! session wakes every process on it, and half of a lab session's datagrams are acks (four
-//! followers, one clock), so keeping them off the session URL halves the kernel's fan-out. The
-//! master then also counts every message that reaches it on the session URL (it subscribes to
-//! all channels; its own come back by multicast loop-back) and starts tick `n + 1` only when
-//! that count has reached its own publications plus the `num_published` of every ack: the batch
-//! is complete by count instead of by the ack's position in the same socket queue. A lost
-//! datagram therefore stops the session with [`LockstepError::Lost`] instead of silently changing
-//! it. `lcm-logger` on the session URL does not see the acks; record the ack URL with a second
+//! session wakes every process on it, and half of a lab session's datagrams would be acks (four
+//! followers, one clock), so keeping them off the session URL halves the kernel's fan-out.
+//! `lcm-logger` on the session URL then does not see the acks; record the ack URL with a second
 //! logger to watch them.
-//!
-//! Why this is deterministic across processes: on one host, a multicast datagram is queued on
-//! every receiving socket inside the sender's `sendmsg`, so anything a follower published before
-//! its ack is queued at every other node before the master even sees the ack, hence before the
-//! next clock message. Each channel has one publisher, so "arrival order within a channel" is the
-//! publisher's order. Batches are therefore identical on every run. (On a LAN, datagrams from
-//! different hosts are not ordered that way: use lockstep on one host, live mode across hosts.)
 //!
 //! Start-up barrier: before tick 0 the master repeats a warm-up clock ([`WARMUP_TICK`]) until all
 //! followers answered it, so no follower misses tick 0's messages. [`END_TICK`] tells followers
@@ -42,7 +46,7 @@ use crate::lcm::{Lcm, LcmError, ReceivedMessage};
 use crossbeam_channel::Receiver;
 use lcmtypes::cdsp::{SimAck, SimClock};
 use lcmtypes::LcmMessage;
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::os::fd::RawFd;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -68,23 +72,38 @@ pub struct FollowerStep {
     pub outputs: Vec<Outgoing>,
 }
 
-/// A follower's pure state: its node host plus the messages buffered since the last tick.
-pub struct Follower<N: Node> {
-    host: NodeHost<N>,
-    buffer: Vec<(String, Vec<u8>)>,
-    last_tick: Option<i64>,
-    ended: bool,
+/// Channels that are never counted nor buffered: the protocol's own and LCM's start-up
+/// self-test (sent by every process when it first subscribes, at a time of its own).
+fn is_protocol_channel(channel: &str) -> bool {
+    channel == SIM_CLOCK_CHANNEL || channel == SIM_ACK_CHANNEL || channel == LCM_SELF_TEST_CHANNEL
 }
 
-/// Stable canonical order: by channel; within a channel, arrival (= the publisher's) order.
-fn canonical(buffer: &mut [(String, Vec<u8>)]) {
-    buffer.sort_by(|a, b| a.0.cmp(&b.0));
+/// LCM's udpm self-test channel.
+pub const LCM_SELF_TEST_CHANNEL: &str = "LCM_SELF_TEST";
+
+/// A follower's pure state: its node host plus the messages received but not yet delivered.
+///
+/// A tick is handled once the inbox holds, for every subscribed channel, as many messages as the
+/// clock says were published on it; exactly those are delivered (by channel name, then arrival
+/// order), later ones wait for their own tick.
+pub struct Follower<N: Node> {
+    host: NodeHost<N>,
+    subs: BTreeSet<String>,
+    /// Received and not yet delivered, per channel, in arrival (= the publisher's) order.
+    inbox: BTreeMap<String, VecDeque<Vec<u8>>>,
+    /// Delivered since tick 0, per channel.
+    delivered: BTreeMap<String, i64>,
+    /// A clock whose messages have not all arrived yet.
+    pending: Option<SimClock>,
+    last_tick: Option<i64>,
+    ended: bool,
 }
 
 impl<N: Node> Follower<N> {
     /// Wraps a node host.
     pub fn new(host: NodeHost<N>) -> Self {
-        Self { host, buffer: Vec::new(), last_tick: None, ended: false }
+        let subs = host.node().subscriptions().into_iter().collect();
+        Self { host, subs, inbox: BTreeMap::new(), delivered: BTreeMap::new(), pending: None, last_tick: None, ended: false }
     }
     /// The host.
     pub fn host(&self) -> &NodeHost<N> {
@@ -102,47 +121,123 @@ impl<N: Node> Follower<N> {
     pub fn last_tick(&self) -> Option<i64> {
         self.last_tick
     }
-    /// Buffers a message for the next tick.
+    /// The tick whose clock came but whose messages have not all arrived.
+    pub fn pending_tick(&self) -> Option<i64> {
+        self.pending.as_ref().map(|c| c.tick)
+    }
+    /// Buffers a message for the tick it belongs to (messages on channels the node does not
+    /// subscribe to are dropped).
     pub fn buffer(&mut self, channel: String, data: Vec<u8>) {
-        self.buffer.push((channel, data));
+        if self.subs.contains(&channel) {
+            self.inbox.entry(channel).or_default().push_back(data);
+        }
     }
 
-    /// Handles a clock message. Returns the step for a new tick, `None` for a repeated, warm-up
-    /// or end tick (and for undecodable clock messages, which are logged).
-    pub fn on_clock(&mut self, data: &[u8]) -> Option<FollowerStep> {
+    /// How many messages of each subscribed channel the clock asks for beyond those delivered.
+    fn needed(&self, clock: &SimClock) -> Vec<(String, usize)> {
+        clock
+            .channels
+            .iter()
+            .zip(&clock.counts)
+            .filter(|(ch, _)| self.subs.contains(*ch))
+            .map(|(ch, &n)| {
+                let done = self.delivered.get(ch).copied().unwrap_or(0);
+                (ch.clone(), (n - done).max(0) as usize)
+            })
+            .collect()
+    }
+
+    /// For the pending tick: `(channel, arrived, needed)` of every channel still short.
+    pub fn missing(&self) -> Vec<(String, usize, usize)> {
+        let Some(c) = &self.pending else { return Vec::new() };
+        self.needed(c)
+            .into_iter()
+            .filter_map(|(ch, need)| {
+                let have = self.inbox.get(&ch).map_or(0, VecDeque::len);
+                (have < need).then_some((ch, have, need))
+            })
+            .collect()
+    }
+
+    /// Handles a clock message. Returns the step of a new tick if its messages are all there
+    /// (otherwise the tick waits: see [`Follower::try_step`]); nothing for a repeated, warm-up or
+    /// end tick, or an undecodable clock (logged). A new clock while the previous one still
+    /// waits (a replayed log that lost messages) first runs the waiting tick with what arrived,
+    /// with a warning.
+    pub fn on_clock(&mut self, data: &[u8]) -> Vec<FollowerStep> {
         let clock = match SimClock::decode(data) {
             Ok(c) => c,
             Err(e) => {
                 tracing::warn!(node = self.host.node().name(), "bad sim clock message: {e}");
-                return None;
+                return Vec::new();
             }
         };
         if clock.tick == END_TICK {
             self.ended = true;
-            return None;
+            return Vec::new();
         }
         if clock.tick == WARMUP_TICK {
             // Nothing before the barrier counts: the run starts clean at tick 0.
-            self.buffer.clear();
+            self.inbox.clear();
+            self.delivered.clear();
+            self.pending = None;
+            return Vec::new();
+        }
+        let latest = self.pending_tick().or(self.last_tick);
+        if latest.is_some_and(|t| clock.tick <= t) {
+            return Vec::new();
+        }
+        let mut steps = Vec::new();
+        if self.pending.is_some() {
+            let missing = self.missing();
+            let p = self.pending.take().expect("checked");
+            tracing::warn!(
+                node = self.host.node().name(),
+                "tick {} still lacked messages ({missing:?}: channel, arrived, needed) when tick {} came; handling it with what arrived",
+                p.tick,
+                clock.tick
+            );
+            steps.push(self.step(p));
+        }
+        self.pending = Some(clock);
+        steps.extend(self.try_step());
+        steps
+    }
+
+    /// Handles the pending tick if all its messages have arrived.
+    pub fn try_step(&mut self) -> Option<FollowerStep> {
+        if !self.missing().is_empty() {
             return None;
         }
-        if self.last_tick.is_some_and(|t| clock.tick <= t) {
-            return None;
+        let clock = self.pending.take()?;
+        Some(self.step(clock))
+    }
+
+    /// Delivers the clock's messages (as many as arrived, up to its counts) and fires timers.
+    fn step(&mut self, clock: SimClock) -> FollowerStep {
+        let mut take = self.needed(&clock);
+        // Canonical order: by channel name; within a channel, arrival (= the publisher's) order.
+        take.sort();
+        let mut batch = Vec::new();
+        for (ch, n) in take {
+            let Some(q) = self.inbox.get_mut(&ch) else { continue };
+            let n = n.min(q.len());
+            batch.extend(q.drain(..n).map(|d| (ch.clone(), d)));
+            *self.delivered.entry(ch).or_default() += n as i64;
         }
         self.last_tick = Some(clock.tick);
-        let mut batch = std::mem::take(&mut self.buffer);
-        canonical(&mut batch);
         let mut outputs = self.host.advance_to(clock.utime);
         for (ch, data) in batch {
             outputs.extend(self.host.deliver(clock.utime, &ch, &data));
         }
         // Timers are due "at" t too; advance again in case delivery came first (no-op otherwise).
         outputs.extend(self.host.advance_to(clock.utime));
-        Some(FollowerStep { tick: clock.tick, utime: clock.utime, outputs })
+        FollowerStep { tick: clock.tick, utime: clock.utime, outputs }
     }
 }
 
-/// The master's pure state: the clock-owning node, the follower set, acks and its buffer.
+/// The master's pure state: the clock-owning node, the follower set, acks, its buffer and the
+/// per-channel message counts the clock carries.
 pub struct Master<N: Node> {
     host: NodeHost<N>,
     followers: BTreeSet<String>,
@@ -152,9 +247,14 @@ pub struct Master<N: Node> {
     tick: i64,
     dt: i64,
     start: i64,
-    /// Counting mode ([`AckPath::Separate`]): messages seen on the session URL since tick 0 …
+    /// Messages published on each channel since tick 0: the master's own when it publishes them,
+    /// others' when they reach it. What the next clock carries.
+    published: BTreeMap<String, i64>,
+    /// Channels the master publishes on (their loop-back copies are not counted twice).
+    own: BTreeSet<String>,
+    /// Messages that reached the master since tick 0 …
     received: u64,
-    /// … and how many the master and the acks of its followers say were published there.
+    /// … and how many the master and the acks of its followers say were published.
     expected: u64,
     counting: bool,
 }
@@ -172,20 +272,21 @@ impl<N: Node> Master<N> {
             tick: WARMUP_TICK,
             dt: dt.max(1),
             start,
+            published: BTreeMap::new(),
+            own: BTreeSet::new(),
             received: 0,
             expected: 0,
             counting: false,
         }
     }
-    /// Acks come on their own path ([`AckPath::Separate`]): count every message of the session
-    /// URL through [`Master::on_message`], acks through [`Master::on_ack`], and complete a tick
-    /// only when the count is reached.
+    /// Complete a tick only when every message published for it has reached the master (every
+    /// message of the session URL goes through [`Master::on_message`], the master's own coming
+    /// back by loop-back), not merely when every follower acknowledged it.
     pub fn with_counting(mut self) -> Self {
         self.counting = true;
         self
     }
-    /// Counting mode: (messages received on the session URL, messages published there) since
-    /// tick 0.
+    /// (messages received, messages published) since tick 0.
     pub fn counts(&self) -> (u64, u64) {
         (self.received, self.expected)
     }
@@ -207,11 +308,11 @@ impl<N: Node> Master<N> {
     }
     /// The warm-up clock message (repeat until [`Master::all_acked`]).
     pub fn warmup_clock(&self) -> Outgoing {
-        clock_msg(self.start, WARMUP_TICK)
+        clock_msg(SimClock::new(self.start, WARMUP_TICK))
     }
     /// The end-of-session clock message.
     pub fn end_clock(&self) -> Outgoing {
-        clock_msg(self.utime(), END_TICK)
+        clock_msg(SimClock::new(self.utime(), END_TICK))
     }
     /// Followers that have not acknowledged the current tick.
     pub fn missing(&self) -> Vec<String> {
@@ -227,27 +328,28 @@ impl<N: Node> Master<N> {
         self.all_acked() && (!self.counting || self.received >= self.expected)
     }
 
-    /// Feeds one message received on the session URL: subscribed messages are buffered for the
-    /// next tick; acks (shared path) are recorded; in counting mode every message is counted and
-    /// acks here are ignored (they belong on the ack path).
+    /// Feeds one message received on the session URL: acks are recorded, clocks and LCM's
+    /// self-tests ignored; everything else is counted, and buffered for the next tick if the
+    /// node subscribes to it.
     pub fn on_message(&mut self, channel: &str, data: &[u8]) {
-        if self.counting {
-            // A follower acking on the session URL is misconfigured; its acks are in no count.
-            if channel == SIM_ACK_CHANNEL {
-                return;
-            }
-            self.received += 1;
-        } else if channel == SIM_ACK_CHANNEL {
+        if channel == SIM_ACK_CHANNEL {
             self.on_ack(data);
             return;
+        }
+        if is_protocol_channel(channel) {
+            return;
+        }
+        self.received += 1;
+        if !self.own.contains(channel) {
+            *self.published.entry(channel.to_owned()).or_default() += 1;
         }
         if self.subs.contains(channel) {
             self.buffer.push((channel.to_owned(), data.to_vec()));
         }
     }
 
-    /// Feeds one acknowledgement. The first ack of a node for the current tick counts (and, in
-    /// counting mode, adds what it says it published); others are ignored.
+    /// Feeds one acknowledgement. The first ack of a node for the current tick counts (and adds
+    /// what it says it published); others are ignored.
     pub fn on_ack(&mut self, data: &[u8]) {
         match SimAck::decode(data) {
             Ok(a) if a.tick == self.tick => {
@@ -265,23 +367,37 @@ impl<N: Node> Master<N> {
     /// by the clock message to publish.
     pub fn begin_tick(&mut self) -> Vec<Outgoing> {
         if self.tick < 0 {
-            // Counting starts with the session; the barrier's clocks and self-tests do not count.
+            // Counting starts with the session; the barrier's traffic does not count.
             self.received = 0;
             self.expected = 0;
+            self.published.clear();
+            self.own.clear();
         }
         self.tick = if self.tick < 0 { 0 } else { self.tick + 1 };
         self.acked.clear();
         let t = self.utime();
         let mut batch = std::mem::take(&mut self.buffer);
-        canonical(&mut batch);
+        batch.sort_by(|a, b| a.0.cmp(&b.0));
         let mut out = self.host.advance_to(t);
         for (ch, data) in batch {
             out.extend(self.host.deliver(t, &ch, &data));
         }
         out.extend(self.host.advance_to(t));
-        out.push(clock_msg(t, self.tick));
+        out.retain(|o| {
+            let ok = !is_protocol_channel(&o.channel);
+            if !ok {
+                tracing::warn!("the master node published on the protocol channel {}: dropped", o.channel);
+            }
+            ok
+        });
+        for o in &out {
+            self.own.insert(o.channel.clone());
+            *self.published.entry(o.channel.clone()).or_default() += 1;
+        }
         // All of it goes to the session URL and comes back to us by loop-back.
         self.expected += out.len() as u64;
+        let (channels, counts): (Vec<String>, Vec<i64>) = self.published.iter().map(|(c, n)| (c.clone(), *n)).unzip();
+        out.push(clock_msg(SimClock { utime: t, tick: self.tick, num_channels: channels.len() as i32, channels, counts }));
         out
     }
 }
@@ -318,9 +434,9 @@ pub fn ack_url_for(url: &str) -> Option<String> {
     Some(format!("udpm://{host}:{}{query}", port.checked_add(1)?))
 }
 
-fn clock_msg(utime: i64, tick: i64) -> Outgoing {
-    let data = SimClock { utime, tick }.encode().expect("sim clock encodes");
-    Outgoing { utime, channel: SIM_CLOCK_CHANNEL.to_owned(), data }
+fn clock_msg(clock: SimClock) -> Outgoing {
+    let data = clock.encode().expect("sim clock encodes");
+    Outgoing { utime: clock.utime, channel: SIM_CLOCK_CHANNEL.to_owned(), data }
 }
 
 fn ack_msg(utime: i64, tick: i64, node: &str, n: usize) -> Vec<u8> {
@@ -399,6 +515,9 @@ pub enum LockstepError {
     /// Every follower answered, but not every message published on the session URL arrived.
     #[error("tick {tick}: every follower acknowledged, but only {received} of the {expected} messages published on the session URL since tick 0 arrived within {timeout:?}: datagrams were lost (raise recv_buf_size in the URL, or check for another process on this port)")]
     Lost { tick: i64, received: u64, expected: u64, timeout: Duration },
+    /// A follower got a clock but not all the messages it announced.
+    #[error("{node}, tick {tick}: the clock announced messages that did not arrive within {timeout:?} ((channel, arrived, announced): {missing:?}): datagrams were lost (raise recv_buf_size in the URL)")]
+    Incomplete { tick: i64, node: String, missing: Vec<(String, usize, usize)>, timeout: Duration },
 }
 
 /// Runs a follower on a live LCM until the master ends the session (or `stop` is set), acking
@@ -445,34 +564,55 @@ pub fn run_follower_host<N: Node>(
     channels.push(SIM_CLOCK_CHANNEL.to_owned());
     let mut f = Follower::new(host);
     let rx = subscribe_into(&lcm, &channels)?;
+    let finish = |s: FollowerStep| -> Result<(), LockstepError> {
+        publish_all(&lcm, &s.outputs)?;
+        if let Some(p) = &hooks.status_file {
+            write_status(p, &name, &s.outputs);
+        }
+        ack_lcm.publish(SIM_ACK_CHANNEL, &ack_msg(s.utime, s.tick, &name, s.outputs.len()))?;
+        Ok(())
+    };
+    let mut waiting_since: Option<Instant> = None;
     let result = (|| {
         while !stop.load(Ordering::Relaxed) && !f.ended() {
-            let Some(m) = next_message(&lcm, &rx, Duration::from_millis(100))? else { continue };
-            if m.channel == SIM_CLOCK_CHANNEL {
-                let tick = SimClock::decode(&m.data).map(|c| (c.tick, c.utime)).ok();
-                let step = f.on_clock(&m.data);
-                let n = step.as_ref().map_or(0, |s| s.outputs.len());
-                if let Some(s) = &step {
-                    publish_all(&lcm, &s.outputs)?;
-                    if let Some(p) = &hooks.status_file {
-                        write_status(p, &name, &s.outputs);
+            let Some(m) = next_message(&lcm, &rx, Duration::from_millis(100))? else {
+                if let (Some(t0), Some(tick)) = (waiting_since, f.pending_tick()) {
+                    if t0.elapsed() > MESSAGE_WAIT {
+                        return Err(LockstepError::Incomplete { tick, node: name.clone(), missing: f.missing(), timeout: MESSAGE_WAIT });
                     }
                 }
-                // Answer new ticks, repeats and the warm-up alike (the master may have missed it).
-                if let Some((tick, utime)) = tick {
-                    if tick != END_TICK {
-                        ack_lcm.publish(SIM_ACK_CHANNEL, &ack_msg(utime, tick, &name, n))?;
-                    }
+                continue;
+            };
+            if m.channel == SIM_CLOCK_CHANNEL {
+                let tick = SimClock::decode(&m.data).map(|c| (c.tick, c.utime)).ok();
+                for s in f.on_clock(&m.data) {
+                    finish(s)?;
+                }
+                // Answer the warm-up every time (the master may have missed an answer).
+                if let Some((WARMUP_TICK, utime)) = tick {
+                    ack_lcm.publish(SIM_ACK_CHANNEL, &ack_msg(utime, WARMUP_TICK, &name, 0))?;
                 }
             } else {
                 f.buffer(m.channel, m.data);
+                if let Some(s) = f.try_step() {
+                    finish(s)?;
+                }
             }
+            waiting_since = match (f.pending_tick(), waiting_since) {
+                (Some(_), Some(t0)) => Some(t0),
+                (Some(_), None) => Some(Instant::now()),
+                (None, _) => None,
+            };
         }
         Ok(())
     })();
     stop.store(true, Ordering::Relaxed);
     result.map(|()| f.host().stats())
 }
+
+/// How long a follower waits for the messages a clock announced before it gives up: they were
+/// all published before the clock (the master counted them), so only a lost datagram delays them.
+pub const MESSAGE_WAIT: Duration = Duration::from_secs(10);
 
 /// Options of [`run_master`].
 #[derive(Debug, Clone)]
@@ -565,20 +705,15 @@ pub fn run_master_host<N: Node>(
     opts: &MasterOptions,
     stop: Arc<AtomicBool>,
 ) -> Result<NodeStats, LockstepError> {
-    let mut m = Master::new(host, followers, opts.start_utime, opts.dt);
+    // Every channel, to count them (Master::on_message buffers only the subscribed ones).
+    let mut m = Master::new(host, followers, opts.start_utime, opts.dt).with_counting();
+    let (tx, rx) = crossbeam_channel::unbounded();
+    lcm.subscribe_pattern(".*", move |msg| {
+        let _ = tx.send(msg.clone());
+    })?;
     let inbox = match acks {
-        AckPath::Shared => {
-            let mut channels = m.host().node().subscriptions();
-            channels.push(SIM_ACK_CHANNEL.to_owned());
-            Inbox { lcm: &lcm, rx: subscribe_into(&lcm, &channels)?, acks: None }
-        }
+        AckPath::Shared => Inbox { lcm: &lcm, rx, acks: None },
         AckPath::Separate(ack_lcm) => {
-            m = m.with_counting();
-            // Every channel, to count them; Master::on_message buffers only the subscribed ones.
-            let (tx, rx) = crossbeam_channel::unbounded();
-            lcm.subscribe_pattern(".*", move |msg| {
-                let _ = tx.send(msg.clone());
-            })?;
             Inbox { lcm: &lcm, rx, acks: Some((ack_lcm, subscribe_into(ack_lcm, &[SIM_ACK_CHANNEL.to_owned()])?)) }
         }
     };
@@ -696,7 +831,9 @@ mod tests {
         for _ in 0..ticks {
             for o in m.begin_tick() {
                 if o.channel == SIM_CLOCK_CHANNEL {
-                    let step = f.on_clock(&o.data).unwrap();
+                    let mut steps = f.on_clock(&o.data);
+                    assert_eq!(steps.len(), 1, "the STATE came before the clock");
+                    let step = steps.pop().unwrap();
                     for fo in &step.outputs {
                         m.on_message(&fo.channel, &fo.data);
                     }
@@ -722,34 +859,85 @@ mod tests {
         assert_eq!(simulate(5), simulate(5));
     }
 
+    fn clock_of(o: &[Outgoing]) -> SimClock {
+        SimClock::decode(&o.iter().find(|o| o.channel == SIM_CLOCK_CHANNEL).unwrap().data).unwrap()
+    }
+
+    #[test]
+    fn the_clock_counts_every_channel_and_the_follower_waits_for_its_messages() {
+        let mut m = Master::new(NodeHost::new(World { cmds: vec![], n: 0 }, 1), ["responder".to_string()], 0, 10_000);
+        let mut f = Follower::new(NodeHost::new(Responder, 2));
+        // Barrier traffic and LCM's self-test are not counted.
+        m.on_message(SIM_CLOCK_CHANNEL, &m.warmup_clock().data);
+        m.on_message(LCM_SELF_TEST_CHANNEL, b"lcm self test");
+        let out0 = m.begin_tick();
+        let c0 = clock_of(&out0);
+        assert_eq!((c0.channels.clone(), c0.counts.clone()), (vec!["STATE".to_string()], vec![1]));
+        // The clock overtakes the STATE it announces: the tick waits for it.
+        assert!(f.on_clock(&out0[1].data).is_empty());
+        assert_eq!(f.pending_tick(), Some(0));
+        assert_eq!(f.missing(), vec![("STATE".to_string(), 0, 1)]);
+        f.buffer("STATE".into(), out0[0].data.clone());
+        let s0 = f.try_step().expect("complete now");
+        assert_eq!((s0.tick, s0.outputs.len()), (0, 1));
+        // The CMD reaches the master, which counts it for the next clock.
+        m.on_message(&s0.outputs[0].channel, &s0.outputs[0].data);
+        let out1 = m.begin_tick();
+        let c1 = clock_of(&out1);
+        assert_eq!(c1.channels, vec!["CMD".to_string(), "STATE".to_string()]);
+        assert_eq!(c1.counts, vec![1, 2]);
+        // A message of a later tick that arrives early is kept for its own tick.
+        let out2_state = vec![99u8];
+        f.buffer("STATE".into(), out1[0].data.clone());
+        f.buffer("STATE".into(), out2_state.clone());
+        let s1 = f.on_clock(&out1[1].data);
+        assert_eq!(s1.len(), 1);
+        assert_eq!(s1[0].outputs[0].data[0], out1[0].data[0], "tick 1 answers tick 1's STATE only");
+        assert_eq!(f.inbox["STATE"].len(), 1, "the early STATE waits");
+    }
+
+    #[test]
+    fn a_clock_after_an_incomplete_tick_handles_it_with_what_arrived() {
+        let mut f = Follower::new(NodeHost::new(Responder, 2));
+        let clock = |tick: i64, n: i64| SimClock { utime: tick * 10_000, tick, num_channels: 1, channels: vec!["STATE".into()], counts: vec![n] }.encode().unwrap();
+        f.buffer("STATE".into(), vec![1]);
+        assert!(f.on_clock(&clock(0, 2)).is_empty(), "one STATE of two");
+        let steps = f.on_clock(&clock(1, 3));
+        assert_eq!(steps.iter().map(|s| s.tick).collect::<Vec<_>>(), vec![0], "tick 0 runs with what it had; tick 1 waits");
+        assert_eq!(steps[0].outputs.len(), 1);
+        assert_eq!(f.pending_tick(), Some(1));
+        f.buffer("STATE".into(), vec![2]);
+        f.buffer("STATE".into(), vec![3]);
+        assert_eq!(f.try_step().map(|s| s.outputs.len()), Some(2));
+    }
+
     #[test]
     fn counting_master_waits_for_every_published_message() {
         let mut m = Master::new(NodeHost::new(World { cmds: vec![], n: 0 }, 1), ["responder".to_string()], 0, 10_000).with_counting();
         let mut f = Follower::new(NodeHost::new(Responder, 2));
-        // Barrier traffic is not counted.
         m.on_message(SIM_CLOCK_CHANNEL, &m.warmup_clock().data);
         m.on_ack(&ack_msg(0, WARMUP_TICK, "responder", 0));
         let out = m.begin_tick();
-        assert_eq!(m.counts(), (0, out.len() as u64), "the master expects its own outputs back");
-        let mut step = None;
+        assert_eq!(m.counts(), (0, 1), "the master expects its own STATE back (the clock is not counted)");
+        let mut steps = Vec::new();
         for o in &out {
             m.on_message(&o.channel, &o.data);
             if o.channel == SIM_CLOCK_CHANNEL {
-                step = f.on_clock(&o.data);
+                steps = f.on_clock(&o.data);
             } else {
                 f.buffer(o.channel.clone(), o.data.clone());
             }
         }
-        let step = step.unwrap();
+        let step = steps.pop().unwrap();
         assert_eq!(step.outputs.len(), 1);
         // The ack overtakes the follower's output (different sockets): not complete yet.
         m.on_ack(&ack_msg(step.utime, step.tick, "responder", 1));
         assert!(m.all_acked() && !m.tick_complete(), "the CMD is still on its way");
-        // A duplicate ack does not raise the count; an ack on the session URL is ignored.
+        // A duplicate ack does not raise the count.
         m.on_ack(&ack_msg(step.utime, step.tick, "responder", 1));
         m.on_message(SIM_ACK_CHANNEL, &ack_msg(step.utime, step.tick, "responder", 1));
         assert!(!m.tick_complete());
-        assert_eq!(m.counts(), (out.len() as u64, out.len() as u64 + 1));
+        assert_eq!(m.counts(), (1, 2));
         m.on_message(&step.outputs[0].channel, &step.outputs[0].data);
         assert!(m.tick_complete());
         let next = m.begin_tick();
@@ -770,12 +958,12 @@ mod tests {
     fn repeated_warmup_and_end_ticks() {
         let mut f = Follower::new(NodeHost::new(Responder, 2));
         f.buffer("STATE".into(), vec![9]);
-        assert!(f.on_clock(&clock_msg(0, WARMUP_TICK).data).is_none());
-        let s = f.on_clock(&clock_msg(0, 0).data).unwrap();
-        assert!(s.outputs.is_empty(), "pre-barrier messages are dropped");
-        assert!(f.on_clock(&clock_msg(0, 0).data).is_none(), "a repeated tick is not handled twice");
-        assert!(f.on_clock(b"garbage").is_none());
-        assert!(f.on_clock(&clock_msg(10, END_TICK).data).is_none());
+        assert!(f.on_clock(&clock_msg(SimClock::new(0, WARMUP_TICK)).data).is_empty());
+        let s = f.on_clock(&clock_msg(SimClock::new(0, 0)).data);
+        assert!(s.len() == 1 && s[0].outputs.is_empty(), "pre-barrier messages are dropped");
+        assert!(f.on_clock(&clock_msg(SimClock::new(0, 0)).data).is_empty(), "a repeated tick is not handled twice");
+        assert!(f.on_clock(b"garbage").is_empty());
+        assert!(f.on_clock(&clock_msg(SimClock::new(10, END_TICK)).data).is_empty());
         assert!(f.ended());
     }
 }

@@ -77,11 +77,16 @@ where
             for ev in events {
                 let ev = ev?;
                 if ev.channel == SIM_CLOCK_CHANNEL {
-                    if let Some(step) = f.on_clock(&ev.data) {
+                    for step in f.on_clock(&ev.data) {
                         outputs.extend(step.outputs);
                     }
                 } else if subs.contains(&ev.channel) {
+                    // A tick waits for the messages its clock announced, wherever the logger
+                    // put them.
                     f.buffer(ev.channel, ev.data);
+                    if let Some(step) = f.try_step() {
+                        outputs.extend(step.outputs);
+                    }
                 }
                 if f.host().stop_requested() {
                     break;

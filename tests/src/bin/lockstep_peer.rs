@@ -32,7 +32,7 @@ impl Node for World {
     }
     fn on_timer(&mut self, ctx: &mut Context<'_>, _id: TimerId) {
         let t = ctx.now();
-        ctx.publish_raw("STATE", cdsp::SimClock { utime: t, tick: self.x }.encode().unwrap());
+        ctx.publish_raw("STATE", cdsp::SimClock::new(t, self.x).encode().unwrap());
     }
 }
 
@@ -58,8 +58,8 @@ impl Node for Controller {
         let v = m.tick ^ self.peer_value ^ noise;
         let t = ctx.now();
         let up = self.name.to_uppercase();
-        ctx.publish_raw(&format!("CMD_{up}"), cdsp::SimClock { utime: t, tick: v }.encode().unwrap());
-        ctx.publish_raw(&format!("PEER_{up}"), cdsp::SimClock { utime: t, tick: v % 977 }.encode().unwrap());
+        ctx.publish_raw(&format!("CMD_{up}"), cdsp::SimClock::new(t, v).encode().unwrap());
+        ctx.publish_raw(&format!("PEER_{up}"), cdsp::SimClock::new(t, v % 977).encode().unwrap());
         Ok(())
     }
 }

@@ -27,7 +27,7 @@ fn log_cat_prints_json_lines_and_marks_undecodable_events() {
             eventnum: 0,
             timestamp: 3_000,
             channel: "SIM_CLOCK".into(),
-            data: cdsp::SimClock { utime: 7, tick: 8 }.encode().unwrap(),
+            data: cdsp::SimClock::new(7, 8).encode().unwrap(),
         })
         .unwrap();
     }
