@@ -50,9 +50,59 @@ pub struct Layer {
     pub sigma: f64,
     /// Weights `w_m`.
     pub w: Vec<f64>,
-    /// `ψ_m(0)`, cached by [`Warp::prepare`] (derived from the centres and σ).
+    /// The one-dimensional factors of `ψ_m(0)` (per axis, 1 beyond the axes), cached by
+    /// [`Warp::prepare`] (derived from the centres and σ).
     #[serde(skip)]
-    psi0: Vec<f64>,
+    goal: Option<Box<[[f64; MAX_PER_AXIS]; 2]>>,
+    /// Per axis, `exp(−h²/σ²)` for centres on a uniform grid of spacing `h` (`None` otherwise),
+    /// cached by [`Warp::prepare`]: the factor of the recurrence in [`gauss_axis`].
+    #[serde(skip)]
+    gamma: Vec<Option<f64>>,
+}
+
+/// `exp(−h²/σ²)` for centres `c` evenly spaced by `h` (up to rounding; `inv_s2` = 1/σ²), or
+/// `None` if they are not, or there are fewer than three.
+fn grid_gamma(c: &[f64], inv_s2: f64) -> Option<f64> {
+    if c.len() < 3 {
+        return None;
+    }
+    let h = c[1] - c[0];
+    let tol = 1e-12 * h.abs().max(1.0);
+    if c.iter().enumerate().all(|(a, &ca)| (ca - (c[0] + h * a as f64)).abs() <= tol) {
+        Some((-h * h * inv_s2).exp()).filter(|g| g.is_finite())
+    } else {
+        None
+    }
+}
+
+/// `e[a] = exp(−½ (u − c_a)²/σ²)` for every centre `c_a` of one axis. On a uniform grid
+/// (`gamma` from [`grid_gamma`] finite) two `exp` suffice: with `d_a = u − c_a`,
+/// `e_{a+1} = e_a ρ_a`, `ρ_a = exp(h d_a/σ² − ½ h²/σ²)` and `ρ_{a+1} = ρ_a γ`. Each product
+/// adds a rounding, so values differ from the direct `exp` by a few ulps; where the start value
+/// underflows (u very far from the first centre) or ρ overflows, every value is computed directly.
+/// The hot loop of the warp: `exp` was half of a warped `f(x)`.
+#[inline]
+fn gauss_axis(u: f64, c: &[f64], inv_s2: f64, gamma: Option<f64>, e: &mut [f64]) {
+    if let Some(gamma) = gamma {
+        let h = c[1] - c[0];
+        let d0 = u - c[0];
+        let e0 = (-0.5 * d0 * d0 * inv_s2).exp();
+        let mut rho = ((h * d0 - 0.5 * h * h) * inv_s2).exp();
+        if e0 > 1e-200 && rho.is_finite() {
+            let mut v = e0;
+            e[0] = v;
+            for ea in e.iter_mut().take(c.len()).skip(1) {
+                v *= rho;
+                rho *= gamma;
+                *ea = v;
+            }
+            return;
+        }
+    }
+    for (ea, &ca) in e.iter_mut().zip(c) {
+        let dd = u - ca;
+        *ea = (-0.5 * dd * dd * inv_s2).exp();
+    }
 }
 
 /// The warp φ; see the module docs.
@@ -68,38 +118,34 @@ pub struct Warp {
     pub layers: Vec<Layer>,
 }
 
-/// Bump values at one point.
-struct Basis {
-    n: usize,
-    p: [f64; MAX_BUMPS],
-}
-
 impl Layer {
-    /// Bump values `ψ_m(0)` at the goal.
-    fn basis_at_goal(&self) -> Basis {
+    /// The cached recurrence factor of axis `q`, or computed now if not cached.
+    #[inline]
+    fn gamma_of(&self, q: usize, inv_s2: f64) -> Option<f64> {
+        match self.gamma.get(q) {
+            Some(&g) if self.gamma.len() == self.axes.len() => g,
+            _ => grid_gamma(&self.axes[q], inv_s2),
+        }
+    }
+
+    /// The factors of `ψ_m(0)`: each axis evaluated at 0 by the same code as at any other
+    /// point, so that `t(goal) = 0` exactly.
+    fn goal_factors(&self) -> [[f64; MAX_PER_AXIS]; 2] {
         let inv_s2 = 1.0 / (self.sigma * self.sigma);
         let mut e = [[1.0f64; MAX_PER_AXIS]; 2];
         for (q, ax) in self.axes.iter().enumerate() {
-            for (a, &c) in ax.iter().enumerate() {
-                e[q][a] = (-0.5 * c * c * inv_s2).exp();
-            }
+            gauss_axis(0.0, ax, inv_s2, self.gamma_of(q, inv_s2), &mut e[q]);
         }
-        let n0 = self.axes.first().map_or(1, |a| a.len());
-        let n1 = self.axes.get(1).map_or(1, |a| a.len());
-        let mut p = [0.0f64; MAX_BUMPS];
-        for b in 0..n1 {
-            for a in 0..n0 {
-                p[b * n0 + a] = e[0][a] * e[1][b];
-            }
-        }
-        Basis { n: n0 * n1, p }
+        e
     }
 
     /// `t(u)`; into `grad` (length d, zero at j), `∇_x t`; into `dpsi` (one per weight), the
-    /// bump values `ψ_m(u) − ψ_m(0)`. The hot path of `f(x)`: one `exp` per axis point, no bump
-    /// table (`dpsi` is for training's backward pass).
+    /// bump values `ψ_m(u) − ψ_m(0)`. The hot path of `f(x)`. Bump `m = (a, b)` is the product
+    /// `e0_a e1_b` of one-dimensional Gaussians, so `t = Σ_b e1_b Σ_a w_ab e0_a − (the same at
+    /// the goal)` and `∇t` share the inner sums: three multiply-adds per bump, no bump table
+    /// (`dpsi` is for training's backward pass).
     #[inline]
-    fn eval(&self, x: &[f64], grad: Option<&mut [f64]>, mut dpsi: Option<&mut [f64]>) -> f64 {
+    fn eval(&self, x: &[f64], grad: Option<&mut [f64]>, dpsi: Option<&mut [f64]>) -> f64 {
         let inv_s2 = 1.0 / (self.sigma * self.sigma);
         let mut u = [0.0f64; 2];
         let mut q = 0;
@@ -110,42 +156,50 @@ impl Layer {
             }
         }
         let mut e = [[1.0f64; MAX_PER_AXIS]; 2];
-        let mut r = [[0.0f64; MAX_PER_AXIS]; 2];
         for (q, ax) in self.axes.iter().enumerate() {
-            for (a, &c) in ax.iter().enumerate() {
-                let dd = u[q] - c;
-                e[q][a] = (-0.5 * dd * dd * inv_s2).exp();
-                r[q][a] = -dd * inv_s2;
-            }
+            gauss_axis(u[q], ax, inv_s2, self.gamma_of(q, inv_s2), &mut e[q]);
         }
+        let computed;
+        let eg: &[[f64; MAX_PER_AXIS]; 2] = match &self.goal {
+            Some(g) => g,
+            None => {
+                computed = self.goal_factors();
+                &computed
+            }
+        };
         let n0 = self.axes.first().map_or(1, |a| a.len());
         let n1 = self.axes.get(1).map_or(1, |a| a.len());
-        let at_goal;
-        let psi0: &[f64] = if self.psi0.len() == self.w.len() {
-            &self.psi0
-        } else {
-            at_goal = self.basis_at_goal();
-            &at_goal.p[..self.w.len()]
-        };
-        let (e0, r0) = (&e[0][..n0], &r[0][..n0]);
-        let mut t = 0.0;
-        let (mut g0, mut g1) = (0.0, 0.0);
-        for (b, (wb, pb)) in self.w.chunks_exact(n0).zip(psi0.chunks_exact(n0)).enumerate().take(n1) {
-            let (e1, r1) = (e[1][b], r[1][b]);
-            let mut gb = 0.0;
-            for a in 0..n0 {
-                let wm = wb[a];
-                let p = e0[a] * e1;
-                let dp = p - pb[a];
-                if let Some(out) = dpsi.as_deref_mut() {
-                    out[b * n0 + a] = dp;
-                }
-                t += wm * dp;
-                let wp = wm * p;
-                g0 += wp * r0[a];
-                gb += wp;
+        // e0_a ∂(log e0_a)/∂u0 = −e0_a (u0 − c_a)/σ².
+        let mut er0 = [0.0f64; MAX_PER_AXIS];
+        if let Some(ax) = self.axes.first() {
+            for (a, &c) in ax.iter().enumerate() {
+                er0[a] = -e[0][a] * (u[0] - c) * inv_s2;
             }
-            g1 += gb * r1;
+        }
+        let (e0, g0f) = (&e[0][..n0], &eg[0][..n0]);
+        let (mut t1, mut t0, mut g0, mut g1) = (0.0, 0.0, 0.0, 0.0);
+        for (b, wb) in self.w.chunks_exact(n0).enumerate().take(n1) {
+            let (mut sw, mut sr, mut s0) = (0.0, 0.0, 0.0);
+            for a in 0..n0 {
+                let w = wb[a];
+                sw += w * e0[a];
+                sr += w * er0[a];
+                s0 += w * g0f[a];
+            }
+            let e1 = e[1][b];
+            t1 += e1 * sw;
+            t0 += eg[1][b] * s0;
+            g0 += e1 * sr;
+            if let Some(ax) = self.axes.get(1) {
+                g1 += -(u[1] - ax[b]) * inv_s2 * e1 * sw;
+            }
+        }
+        if let Some(out) = dpsi {
+            for b in 0..n1 {
+                for a in 0..n0 {
+                    out[b * n0 + a] = e0[a] * e[1][b] - g0f[a] * eg[1][b];
+                }
+            }
         }
         if let Some(gr) = grad {
             let g = [g0, g1];
@@ -159,7 +213,8 @@ impl Layer {
                 }
             }
         }
-        t
+        // At the goal every factor equals its cached goal value, so t1 == t0 bit for bit.
+        t1 - t0
     }
 }
 
@@ -184,7 +239,7 @@ impl Warp {
             }
             let n = axes.iter().map(|a| a.len()).product();
             let sigma = if spacing.is_finite() { spacing } else { 1.0 };
-            out.push(Layer { j, axes, sigma, w: vec![0.0; n], psi0: Vec::new() });
+            out.push(Layer { j, axes, sigma, w: vec![0.0; n], goal: None, gamma: Vec::new() });
         }
         let mut w = Warp { d, centre, scale, layers: out };
         w.prepare();
@@ -194,8 +249,9 @@ impl Warp {
     /// Cache the constant bump values `ψ_m(0)` (call after deserialising).
     pub fn prepare(&mut self) {
         for l in &mut self.layers {
-            let bs = l.basis_at_goal();
-            l.psi0 = bs.p[..bs.n.min(l.w.len())].to_vec();
+            let inv_s2 = 1.0 / (l.sigma * l.sigma);
+            l.gamma = l.axes.iter().map(|ax| grid_gamma(ax, inv_s2)).collect();
+            l.goal = Some(Box::new(l.goal_factors()));
         }
     }
 
@@ -265,9 +321,10 @@ impl Warp {
     pub fn pull_back(&self, x: &[f64], out: &mut [f64], field: &mut dyn FnMut(&[f64], &mut [f64])) {
         let d = self.d;
         let nl = self.layers.len();
-        // Gradients of every layer at its input, for the inverse Jacobian (≤ 16 layers on the
-        // stack, more on the heap).
-        let mut gbuf = [0.0f64; 16 * 16];
+        // Gradients of every layer at its input, for the inverse Jacobian (on the stack up to 64
+        // values, e.g. 16 layers in 3-D, more on the heap: zeroing a bigger buffer on every call
+        // cost more than the arithmetic of a layer).
+        let mut gbuf = [0.0f64; 64];
         let mut gvec;
         let grads: &mut [f64] = if nl * d <= gbuf.len() {
             &mut gbuf[..nl * d]
@@ -369,6 +426,25 @@ mod tests {
         let ws: Vec<f64> = (0..n).map(|i| 0.3 * ((i as f64) * 1.7).sin()).collect();
         w.set_weights(&ws);
         w
+    }
+
+    #[test]
+    fn gaussian_recurrence_matches_direct_exp() {
+        let c: Vec<f64> = (0..8).map(|a| -1.2 + a as f64 * (2.4 / 7.0)).collect();
+        let s = 2.4 / 7.0;
+        let inv_s2 = 1.0 / (s * s);
+        let g = grid_gamma(&c, inv_s2);
+        assert!(g.is_some());
+        assert!(grid_gamma(&[0.0, 0.1, 0.3], inv_s2).is_none(), "uneven centres use exp directly");
+        for &u in &[-3.0, -1.2, -0.31, 0.0, 0.5, 1.2, 2.9, 40.0, -1e3] {
+            let mut e = [0.0; MAX_PER_AXIS];
+            gauss_axis(u, &c, inv_s2, g, &mut e);
+            for (a, &ca) in c.iter().enumerate() {
+                let direct = (-0.5 * (u - ca) * (u - ca) * inv_s2).exp();
+                // Relative to the bump height 1 (what the weights multiply): a few ulps.
+                assert!((e[a] - direct).abs() <= 1e-13 * direct + 1e-16, "u {u}, centre {a}: {} vs {direct}", e[a]);
+            }
+        }
     }
 
     #[test]
