@@ -251,7 +251,7 @@ impl Field {
     /// The parameter vector into `v` (length [`Field::n_params`]).
     fn write_to(&self, v: &mut [f64]) {
         let mut off = 0;
-        let warp = self.warp.iter().flat_map(|w| &w.layers).map(|l| &l.w[..]);
+        let warp = self.warp.iter().flat_map(|w| &w.layers).map(|l| l.weights());
         for part in [&self.c[..], &self.mu, &self.r, &self.a].into_iter().chain(warp) {
             v[off..off + part.len()].copy_from_slice(part);
             off += part.len();
@@ -507,7 +507,7 @@ impl Field {
             }
         }
         if let Some(w) = &self.warp {
-            for (i, wi) in w.layers.iter().flat_map(|l| &l.w).enumerate() {
+            for (i, wi) in w.layers.iter().flat_map(|l| l.weights()).enumerate() {
                 total += s.warp_ridge * wi * wi;
                 g[nf + i] += 2.0 * s.warp_ridge * wi;
             }

@@ -22,7 +22,9 @@
 //! ```
 //! use learner::warp::Warp;
 //! let mut w = Warp::identity(2, vec![0.0, 0.0], 1.0, 4, 8, &[(-1.0, 1.0), (-1.0, 1.0)]);
-//! w.layers[0].w[3] = 0.4;
+//! let mut ws = w.weights();
+//! ws[3] = 0.4;
+//! w.set_weights(&ws);
 //! let x = [0.3, -0.2];
 //! let z = w.apply(&x);
 //! let back = w.invert(&z);
@@ -48,8 +50,11 @@ pub struct Layer {
     pub axes: Vec<Vec<f64>>,
     /// Bump width σ (normalised units).
     pub sigma: f64,
-    /// Weights `w_m`.
-    pub w: Vec<f64>,
+    /// Weights `w_m` (set through [`Warp::set_weights`], which keeps `t_goal` in step).
+    w: Vec<f64>,
+    /// `Σ_m w_m ψ_m(0)`, cached by [`Warp::prepare`] and [`Warp::set_weights`].
+    #[serde(skip)]
+    t_goal: Option<f64>,
     /// The one-dimensional factors of `ψ_m(0)` (per axis, 1 beyond the axes), cached by
     /// [`Warp::prepare`] (derived from the centres and σ).
     #[serde(skip)]
@@ -139,6 +144,36 @@ impl Layer {
         e
     }
 
+    /// The layer's weights.
+    pub fn weights(&self) -> &[f64] {
+        &self.w
+    }
+
+    /// `Σ_b e1_b Σ_a w_ab e0_a` at the goal, in exactly the order [`Layer::eval`] sums it at any
+    /// point, so that `t(goal) = 0` bit for bit.
+    fn goal_sum(&self, eg: &[[f64; MAX_PER_AXIS]; 2]) -> f64 {
+        let n0 = self.axes.first().map_or(1, |a| a.len());
+        let n1 = self.axes.get(1).map_or(1, |a| a.len());
+        let mut t0 = 0.0;
+        for (b, wb) in self.w.chunks_exact(n0).enumerate().take(n1) {
+            let mut s0 = 0.0;
+            for a in 0..n0 {
+                s0 += wb[a] * eg[0][a];
+            }
+            t0 += eg[1][b] * s0;
+        }
+        t0
+    }
+
+    /// Refreshes the caches derived from the centres, σ and the weights.
+    fn prepare(&mut self) {
+        let inv_s2 = 1.0 / (self.sigma * self.sigma);
+        self.gamma = self.axes.iter().map(|ax| grid_gamma(ax, inv_s2)).collect();
+        let g = self.goal_factors();
+        self.t_goal = Some(self.goal_sum(&g));
+        self.goal = Some(Box::new(g));
+    }
+
     /// `t(u)`; into `grad` (length d, zero at j), `∇_x t`; into `dpsi` (one per weight), the
     /// bump values `ψ_m(u) − ψ_m(0)`. The hot path of `f(x)`. Bump `m = (a, b)` is the product
     /// `e0_a e1_b` of one-dimensional Gaussians, so `t = Σ_b e1_b Σ_a w_ab e0_a − (the same at
@@ -177,23 +212,25 @@ impl Layer {
             }
         }
         let (e0, g0f) = (&e[0][..n0], &eg[0][..n0]);
-        let (mut t1, mut t0, mut g0, mut g1) = (0.0, 0.0, 0.0, 0.0);
+        let (mut t1, mut g0, mut g1) = (0.0, 0.0, 0.0);
         for (b, wb) in self.w.chunks_exact(n0).enumerate().take(n1) {
-            let (mut sw, mut sr, mut s0) = (0.0, 0.0, 0.0);
+            let (mut sw, mut sr) = (0.0, 0.0);
             for a in 0..n0 {
                 let w = wb[a];
                 sw += w * e0[a];
                 sr += w * er0[a];
-                s0 += w * g0f[a];
             }
             let e1 = e[1][b];
             t1 += e1 * sw;
-            t0 += eg[1][b] * s0;
             g0 += e1 * sr;
             if let Some(ax) = self.axes.get(1) {
                 g1 += -(u[1] - ax[b]) * inv_s2 * e1 * sw;
             }
         }
+        let t0 = match self.t_goal {
+            Some(t0) => t0,
+            None => self.goal_sum(eg),
+        };
         if let Some(out) = dpsi {
             for b in 0..n1 {
                 for a in 0..n0 {
@@ -213,7 +250,8 @@ impl Layer {
                 }
             }
         }
-        // At the goal every factor equals its cached goal value, so t1 == t0 bit for bit.
+        // At the goal every factor equals its goal value and t1 is summed as goal_sum sums t0,
+        // so t1 == t0 bit for bit.
         t1 - t0
     }
 }
@@ -239,19 +277,18 @@ impl Warp {
             }
             let n = axes.iter().map(|a| a.len()).product();
             let sigma = if spacing.is_finite() { spacing } else { 1.0 };
-            out.push(Layer { j, axes, sigma, w: vec![0.0; n], goal: None, gamma: Vec::new() });
+            out.push(Layer { j, axes, sigma, w: vec![0.0; n], t_goal: None, goal: None, gamma: Vec::new() });
         }
         let mut w = Warp { d, centre, scale, layers: out };
         w.prepare();
         w
     }
 
-    /// Cache the constant bump values `ψ_m(0)` (call after deserialising).
+    /// Cache what the centres, σ and the weights determine: the goal values, the grid recurrence
+    /// factors and `t(goal)` (call after deserialising).
     pub fn prepare(&mut self) {
         for l in &mut self.layers {
-            let inv_s2 = 1.0 / (l.sigma * l.sigma);
-            l.gamma = l.axes.iter().map(|ax| grid_gamma(ax, inv_s2)).collect();
-            l.goal = Some(Box::new(l.goal_factors()));
+            l.prepare();
         }
     }
 
@@ -411,6 +448,10 @@ impl Warp {
         for l in &mut self.layers {
             let n = l.w.len();
             l.w.copy_from_slice(&w[off..off + n]);
+            l.t_goal = None;
+            if l.goal.is_some() {
+                l.t_goal = Some(l.goal_sum(l.goal.as_deref().expect("checked")));
+            }
             off += n;
         }
     }
