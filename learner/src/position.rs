@@ -293,7 +293,7 @@ impl VelocityField for PositionModel {
     fn velocity_into(&self, x: &[f64], out: &mut [f64]) {
         match &self.warp {
             None => self.field_into(x, out),
-            Some(w) => w.pull_back(x, out, &mut |z, o| self.field_into(z, o)),
+            Some(w) => w.pull_back(x, out, |z: &[f64], o: &mut [f64]| self.field_into(z, o)),
         }
     }
 }

@@ -32,6 +32,7 @@
 //! assert_eq!(w.apply(&[0.0, 0.0]), vec![0.0, 0.0]);
 //! ```
 
+use crate::dim::{Dim, Dynamic, Fixed};
 use serde::{Deserialize, Serialize};
 
 /// Most bump centres per axis, and most bumps per layer (d ≤ 3: at most two other axes).
@@ -181,6 +182,20 @@ impl Layer {
     /// (`dpsi` is for training's backward pass).
     #[inline]
     fn eval(&self, x: &[f64], grad: Option<&mut [f64]>, dpsi: Option<&mut [f64]>) -> f64 {
+        let n0 = self.axes.first().map_or(1, |a| a.len());
+        let n1 = self.axes.get(1).map_or(1, |a| a.len());
+        // The trainer's grids (8 bumps for d = 2, 5 × 5 for d = 3) get loops of constant length.
+        match (n0, n1) {
+            (8, 1) => self.eval_d(Fixed::<8>, Fixed::<1>, x, grad, dpsi),
+            (5, 5) => self.eval_d(Fixed::<5>, Fixed::<5>, x, grad, dpsi),
+            _ => self.eval_d(Dynamic(n0), Dynamic(n1), x, grad, dpsi),
+        }
+    }
+
+    /// [`Layer::eval`] with the grid's sizes `n0 × n1` as loop dimensions.
+    #[inline(always)]
+    fn eval_d<D0: Dim, D1: Dim>(&self, n0: D0, n1: D1, x: &[f64], grad: Option<&mut [f64]>, dpsi: Option<&mut [f64]>) -> f64 {
+        let (n0, n1) = (n0.get(), n1.get());
         let inv_s2 = 1.0 / (self.sigma * self.sigma);
         let mut u = [0.0f64; 2];
         let mut q = 0;
@@ -192,7 +207,8 @@ impl Layer {
         }
         let mut e = [[1.0f64; MAX_PER_AXIS]; 2];
         for (q, ax) in self.axes.iter().enumerate() {
-            gauss_axis(u[q], ax, inv_s2, self.gamma_of(q, inv_s2), &mut e[q]);
+            let n = if q == 0 { n0 } else { n1 };
+            gauss_axis(u[q], &ax[..n], inv_s2, self.gamma_of(q, inv_s2), &mut e[q][..n]);
         }
         let computed;
         let eg: &[[f64; MAX_PER_AXIS]; 2] = match &self.goal {
@@ -202,12 +218,10 @@ impl Layer {
                 &computed
             }
         };
-        let n0 = self.axes.first().map_or(1, |a| a.len());
-        let n1 = self.axes.get(1).map_or(1, |a| a.len());
         // e0_a ∂(log e0_a)/∂u0 = −e0_a (u0 − c_a)/σ².
         let mut er0 = [0.0f64; MAX_PER_AXIS];
         if let Some(ax) = self.axes.first() {
-            for (a, &c) in ax.iter().enumerate() {
+            for (a, &c) in ax[..n0].iter().enumerate() {
                 er0[a] = -e[0][a] * (u[0] - c) * inv_s2;
             }
         }
@@ -355,7 +369,7 @@ impl Warp {
 
     /// `z = φ(x)` (data units) and `v = Jφ(x)⁻¹ f` for the `f` that `field` returns at `z`.
     /// `x` and `out` have length d ≤ 16.
-    pub fn pull_back(&self, x: &[f64], out: &mut [f64], field: &mut dyn FnMut(&[f64], &mut [f64])) {
+    pub fn pull_back<F: FnMut(&[f64], &mut [f64])>(&self, x: &[f64], out: &mut [f64], mut field: F) {
         let d = self.d;
         let nl = self.layers.len();
         // Gradients of every layer at its input, for the inverse Jacobian (on the stack up to 64
@@ -510,7 +524,7 @@ mod tests {
             let x: Vec<f64> = (0..d).map(|i| 0.2 + 0.4 * i as f64).collect();
             let f: Vec<f64> = (0..d).map(|i| 1.0 - 0.7 * i as f64).collect();
             let mut v = vec![0.0; d];
-            w.pull_back(&x, &mut v, &mut |_, o| o.copy_from_slice(&f));
+            w.pull_back(&x, &mut v, |_: &[f64], o: &mut [f64]| o.copy_from_slice(&f));
             // Jφ v ≈ f by central differences of φ along v
             let h = 1e-6;
             let xp: Vec<f64> = x.iter().zip(&v).map(|(a, b)| a + h * b).collect();
