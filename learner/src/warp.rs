@@ -35,9 +35,8 @@
 use crate::dim::{Dim, Dynamic, Fixed};
 use serde::{Deserialize, Serialize};
 
-/// Most bump centres per axis, and most bumps per layer (d ≤ 3: at most two other axes).
+/// Most bump centres per axis (d ≤ 3: at most two other axes, so 256 bumps per layer).
 pub const MAX_PER_AXIS: usize = 16;
-const MAX_BUMPS: usize = MAX_PER_AXIS * MAX_PER_AXIS;
 
 /// One additive coupling layer: `x_j += Σ_m w_m (ψ_m(x_{−j}) − ψ_m(0))`; the bumps ψ_m are
 /// Gaussians of width σ centred on the tensor grid of `axes`, so each is a product of
@@ -82,7 +81,7 @@ fn grid_gamma(c: &[f64], inv_s2: f64) -> Option<f64> {
 }
 
 /// `e[a] = exp(−½ (u − c_a)²/σ²)` for every centre `c_a` of one axis. On a uniform grid
-/// (`gamma` from [`grid_gamma`] finite) two `exp` suffice: with `d_a = u − c_a`,
+/// (`gamma` from [`grid_gamma`]) two `exp` suffice: with `d_a = u − c_a`,
 /// `e_{a+1} = e_a ρ_a`, `ρ_a = exp(h d_a/σ² − ½ h²/σ²)` and `ρ_{a+1} = ρ_a γ`. Each product
 /// adds a rounding, so values differ from the direct `exp` by a few ulps; where the start value
 /// underflows (u very far from the first centre) or ρ overflows, every value is computed directly.
@@ -178,7 +177,7 @@ impl Layer {
     /// `t(u)`; into `grad` (length d, zero at j), `∇_x t`; into `dpsi` (one per weight), the
     /// bump values `ψ_m(u) − ψ_m(0)`. The hot path of `f(x)`. Bump `m = (a, b)` is the product
     /// `e0_a e1_b` of one-dimensional Gaussians, so `t = Σ_b e1_b Σ_a w_ab e0_a − (the same at
-    /// the goal)` and `∇t` share the inner sums: three multiply-adds per bump, no bump table
+    /// the goal)` and `∇t` share the inner sums: two multiply-adds per bump (the goal term is cached), no bump table
     /// (`dpsi` is for training's backward pass).
     #[inline]
     fn eval(&self, x: &[f64], grad: Option<&mut [f64]>, dpsi: Option<&mut [f64]>) -> f64 {
@@ -462,10 +461,8 @@ impl Warp {
         for l in &mut self.layers {
             let n = l.w.len();
             l.w.copy_from_slice(&w[off..off + n]);
-            l.t_goal = None;
-            if l.goal.is_some() {
-                l.t_goal = Some(l.goal_sum(l.goal.as_deref().expect("checked")));
-            }
+            // Without cached goal factors (not prepared) eval sums the goal term itself.
+            l.t_goal = l.goal.as_deref().map(|g| l.goal_sum(g));
             off += n;
         }
     }

@@ -8,7 +8,8 @@
 //! capacity [`super::Lcm`] sets on our own subscriptions). It runs at the default priority: with
 //! that queue and the socket buffer it catches up after being descheduled, and raised above the
 //! nodes (it used to run at nice −15 as root) it preempted the lockstep chain on every datagram,
-//! which cost the default lab session about 15 % of its wall clock.
+//! which cost the default lab session about 15 % of its wall clock (an A/B measured with another
+//! job loading the machine, see `docs/lab.md`).
 //!
 //! ```no_run
 //! # use std::path::Path;
