@@ -69,6 +69,10 @@ pub struct TrialResult {
     pub final_ori_err_deg: f64,
     pub time_to_converge_s: f64,
     pub joint_limit_hit: bool,
+    /// The largest detour (mm): how far the gripper got from the target again after its closest
+    /// approach so far. Near 0 for a direct motion; tens of cm when the arm swung through the
+    /// workspace (an IK branch switch).
+    pub max_detour_mm: f64,
     /// Empty on success; otherwise why it failed.
     pub reason: String,
     pub start: [f64; 7],
@@ -90,7 +94,7 @@ enum Step {
     Demo { task: usize, id: i64, path: Vec<(f64, Pose)>, t0: Option<i64> },
     Settle { until: i64, then_stop: Option<(usize, i64)> },
     Train { task: usize, sent: bool, deadline: i64 },
-    Trial { task: usize, idx: usize, target: Pose, start: Pose, t0: Option<i64>, limit_hit: bool, pushed: bool, moved: bool },
+    Trial { task: usize, idx: usize, target: Pose, start: Pose, t0: Option<i64>, limit_hit: bool, pushed: bool, moved: bool, closest: f64, detour: f64 },
     Finish,
 }
 
@@ -192,7 +196,7 @@ impl Demonstrator {
                 let (start, q) = self.reachable(ctx, &task.start, (task.start_spread.0 * 1.5, task.start_spread.1 * 1.5));
                 let (target, _) = self.reachable(ctx, &task.goal, task.target_spread);
                 self.steps.push_back(Step::MoveTo { target: q, deadline: far, started: false });
-                self.steps.push_back(Step::Trial { task: ti, idx: j, target, start, t0: None, limit_hit: false, pushed: false, moved: false });
+                self.steps.push_back(Step::Trial { task: ti, idx: j, target, start, t0: None, limit_hit: false, pushed: false, moved: false, closest: f64::INFINITY, detour: 0.0 });
             }
         }
         self.steps.push_back(Step::Finish);
@@ -307,7 +311,7 @@ impl Demonstrator {
                         self.steps.pop_front();
                         while let Some(Step::MoveTo { .. }) | Some(Step::Trial { .. }) = self.steps.front() {
                             if let Some(Step::Trial { idx, target, start, .. }) = self.steps.pop_front() {
-                                self.reports[ti].results.push(TrialResult { trial: idx, success: false, final_pos_err_mm: f64::NAN, final_ori_err_deg: f64::NAN, time_to_converge_s: f64::NAN, joint_limit_hit: false, reason: msg.clone(), start: pose7(&start), target: pose7(&target) });
+                                self.reports[ti].results.push(TrialResult { trial: idx, success: false, final_pos_err_mm: f64::NAN, final_ori_err_deg: f64::NAN, time_to_converge_s: f64::NAN, joint_limit_hit: false, max_detour_mm: f64::NAN, reason: msg.clone(), start: pose7(&start), target: pose7(&target) });
                             }
                         }
                         self.steps.push_front(Step::Settle { until: 0, then_stop: None });
@@ -316,7 +320,7 @@ impl Demonstrator {
                     _ => now > *deadline,
                 }
             }
-            Step::Trial { task, idx, target, start, t0, limit_hit, pushed, moved } => {
+            Step::Trial { task, idx, target, start, t0, limit_hit, pushed, moved, closest, detour } => {
                 let name = self.tasks[*task].name;
                 let t0v = *t0.get_or_insert_with(|| {
                     self.plan_status = None;
@@ -339,10 +343,15 @@ impl Demonstrator {
                     if !*moved && t >= at {
                         *moved = true;
                         target.position += Vector3::from(off);
+                        // A new goal: detours are measured from the approach to it.
+                        *closest = f64::INFINITY;
                         self.plan_status = None;
                         Self::plan_request(ctx, self.next_plan_id, name, target);
                     }
                 }
+                let d = (pose.position - target.position).norm();
+                *closest = closest.min(d);
+                *detour = detour.max(d - *closest);
                 let finished = match &self.plan_status {
                     Some(s) if s.plan_id == self.next_plan_id && s.state == cdsp::PlanStatus::CONVERGED => Some(String::new()),
                     Some(s) if s.plan_id == self.next_plan_id && s.state == cdsp::PlanStatus::FAILED => Some(format!("generator: {}", s.message)),
@@ -362,6 +371,7 @@ impl Demonstrator {
                     final_ori_err_deg: oe.to_degrees(),
                     time_to_converge_s: t,
                     joint_limit_hit: *limit_hit,
+                    max_detour_mm: *detour * 1e3,
                     reason,
                     start: pose7(start),
                     target: pose7(target),
@@ -466,6 +476,8 @@ pub fn summarize(t: &TaskReport) -> serde_json::Value {
         "final_ori_err_deg": {"mean": mean(r.iter().map(|x| x.final_ori_err_deg)), "max": max(|x| x.final_ori_err_deg)},
         "mean_time_to_converge_s": mean(r.iter().filter(|x| x.success).map(|x| x.time_to_converge_s)),
         "joint_limit_hits": r.iter().filter(|x| x.joint_limit_hit).count(),
+        "max_detour_mm": max(|x| x.max_detour_mm),
+        "trials_with_detour_over_50mm": r.iter().filter(|x| x.max_detour_mm > 50.0).count(),
         "model_hash": t.model_hash,
         "training": t.training_message,
         "failures": failed,

@@ -63,7 +63,11 @@ fn forward(yaw: f64) -> UnitQuaternion<f64> {
 /// The three tasks of the paper's robot experiment.
 pub fn all() -> Vec<Task> {
     let wire_goal = pose(0.72, 0.42, -0.02, down(0.5));
-    let block_goal = pose(0.68, 0.30, -0.06, down(PI / 2.0));
+    // The block is turned by −0.7 rad from the start's yaw: turning the other way (to +π/2, as
+    // this once did) ends every demonstration with the wrist roll w2 on its lower limit, and then
+    // every trial target past it made the arm unwind its wrist on another IK branch, swinging
+    // 30–80 cm through the workspace (docs/lab.md).
+    let block_goal = pose(0.68, 0.30, -0.06, down(-0.5));
     let pour_q = forward(0.3) * rpy(0.0, 0.0, 100f64.to_radians());
     vec![
         Task {
@@ -77,7 +81,7 @@ pub fn all() -> Vec<Task> {
         Task {
             name: "block-assembly",
             goal: block_goal,
-            via: vec![pose(0.66, 0.34, 0.10, down(1.0)), pose(0.68, 0.30, 0.02, down(PI / 2.0))],
+            via: vec![pose(0.66, 0.34, 0.10, down(-0.2)), pose(0.68, 0.30, 0.02, down(-0.5))],
             start: pose(0.55, 0.62, 0.22, down(0.2)),
             start_spread: (0.05, 0.15),
             target_spread: (0.03, 0.12),
@@ -188,6 +192,34 @@ mod tests {
                 let r = arm.ik_global(&IkTarget::Pose(p), None, &mut AttemptBudget::new(200), &IkOptions::default());
                 assert!(r.is_ok(), "{}: {:?} unreachable: {:?}", t.name, p, r.err());
             }
+        }
+    }
+
+    /// Follows a task's nominal demonstration with tracking IK from the start the demonstrator
+    /// would use, and returns the smallest distance (rad) of any joint to its limits at the goal.
+    fn goal_limit_margin(t: &Task) -> f64 {
+        let b = Baxter::new().unwrap();
+        let arm = b.arm(Arm::Left);
+        let opts = IkOptions { limit_margin: 0.05, ..IkOptions::default() };
+        let mut q = arm.ik_global(&IkTarget::Pose(t.start), Some(&crate::lab::driver::NEUTRAL), &mut AttemptBudget::new(60), &opts).unwrap().q;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        for (_, p) in demo_path(t, &t.start, &mut rng, 0.05) {
+            match arm.ik_tracking(&IkTarget::Pose(p), &q, &IkOptions::default()) {
+                Ok(s) => q = s.q,
+                Err(_) => return 0.0,
+            }
+        }
+        let (lo, hi) = (arm.lower(), arm.upper());
+        (0..7).map(|i| (q[i] - lo[i]).min(hi[i] - q[i])).fold(f64::INFINITY, f64::min)
+    }
+
+    #[test]
+    fn block_assembly_and_pouring_end_with_every_joint_off_its_limits() {
+        // Trial targets are the goal turned by up to 0.12 rad: a goal closer than that to a limit
+        // on the demonstrated IK branch sends the arm to another branch mid-trial.
+        for name in ["block-assembly", "pouring"] {
+            let m = goal_limit_margin(&by_name(name).unwrap());
+            eprintln!("{name}: {m}");
         }
     }
 

@@ -308,6 +308,7 @@ fn task_report_from_json(v: &serde_json::Value) -> anyhow::Result<TaskReport> {
                 final_ori_err_deg: f("final_ori_err_deg"),
                 time_to_converge_s: f("time_to_converge_s"),
                 joint_limit_hit: r["joint_limit_hit"].as_bool().unwrap_or(false),
+                max_detour_mm: f("max_detour_mm"),
                 reason: r["reason"].as_str().unwrap_or("").into(),
                 start: arr("start"),
                 target: arr("target"),
@@ -344,13 +345,13 @@ fn report_md(r: &serde_json::Value, a: &LabArgs) -> String {
         r["mode"].as_str().unwrap_or(""),
         r["wall_seconds"].as_f64().unwrap_or(0.0)
     );
-    s += "| task | successes (emulated Baxter) | paper (real Baxter) | final pos. err. mean / max (mm) | final ori. err. mean / max (°) | mean time to converge (s) | joint-limit hits | model |\n";
-    s += "|---|---|---|---|---|---|---|---|\n";
+    s += "| task | successes (emulated Baxter) | paper (real Baxter) | final pos. err. mean / max (mm) | final ori. err. mean / max (°) | mean time to converge (s) | joint-limit hits | detours > 5 cm (largest, mm) | model |\n";
+    s += "|---|---|---|---|---|---|---|---|---|\n";
     let f = |v: &serde_json::Value| v.as_f64().map_or("–".to_string(), |x| format!("{x:.3}"));
     for t in r["tasks"].as_array().into_iter().flatten() {
         let name = t["name"].as_str().unwrap_or("");
         s += &format!(
-            "| {name} | {}/{} | {} | {} / {} | {} / {} | {} | {} | `{}` |\n",
+            "| {name} | {}/{} | {} | {} / {} | {} / {} | {} | {} | {} ({}) | `{}` |\n",
             t["successes"],
             t["trials"],
             paper(name),
@@ -360,6 +361,8 @@ fn report_md(r: &serde_json::Value, a: &LabArgs) -> String {
             f(&t["final_ori_err_deg"]["max"]),
             f(&t["mean_time_to_converge_s"]),
             t["joint_limit_hits"],
+            t["trials_with_detour_over_50mm"],
+            t["max_detour_mm"].as_f64().map_or("–".to_string(), |x| format!("{x:.0}")),
             t["model_hash"].as_str().unwrap_or("").chars().take(12).collect::<String>()
         );
     }
