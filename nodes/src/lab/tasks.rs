@@ -214,13 +214,12 @@ mod tests {
     }
 
     #[test]
-    fn block_assembly_and_pouring_end_with_every_joint_off_its_limits() {
+    fn block_assembly_ends_with_every_joint_off_its_limits() {
         // Trial targets are the goal turned by up to 0.12 rad: a goal closer than that to a limit
-        // on the demonstrated IK branch sends the arm to another branch mid-trial.
-        for name in ["block-assembly", "pouring"] {
-            let m = goal_limit_margin(&by_name(name).unwrap());
-            eprintln!("{name}: {m}");
-        }
+        // on the demonstrated IK branch sends the arm to another branch mid-trial. Wire insertion
+        // (w2) and pouring (w1) still end on a limit (docs/lab.md, "IK branch switches").
+        let m = goal_limit_margin(&by_name("block-assembly").unwrap());
+        assert!(m > 0.3, "block-assembly: a joint ends {m:.3} rad from its limit");
     }
 
     #[test]
