@@ -75,9 +75,10 @@ impl Trainer {
             .collect();
         let mut opts = PoseOptions::default();
         // The metric-search model (`Refine::Trajectory`), not the learner's default gradient +
-        // warp: in the default lab session the gradient-refined block-assembly model took two
-        // trials into the wrist-roll limit region where they timed out (48/50), the metric-search
-        // model none (50/50; docs/lab.md). Both are certified the same way.
+        // warp: in the default lab session (with the block-assembly geometry before 2026-12-15)
+        // the gradient-refined block-assembly model took two trials into the wrist-roll limit
+        // region where they timed out (48/50), the metric-search model none (50/50; docs/lab.md;
+        // not re-measured since). Both are certified the same way.
         opts.position.refine = learner::position::Refine::Trajectory;
         if req.k_position > 0 {
             opts.position.k = req.k_position as usize;
