@@ -202,7 +202,19 @@ impl Node for Trainer {
                 }
                 self.trained += 1;
                 self.last = format!("{} → {}", req.task, &hash[..12.min(hash.len())]);
-                ctx.publish_raw(ch::TRAIN_STATUS, Self::status(&req, now, cdsp::TrainStatus::DONE, 1.0, "certified and published".into(), hash));
+                let settle = orientation_settling_s(&model);
+                let note = if settle.is_finite() {
+                    format!("certified and published; orientation settles from 5° to 1° in up to {settle:.1} s")
+                } else {
+                    "certified and published; orientation settles from 5° to 1°".to_string() + &format!(" only after more than {SETTLING_HORIZON_S} s")
+                };
+                let note = if settle > SLOW_SETTLING_S {
+                    tracing::warn!(task = req.task, "{note}");
+                    format!("{note}: slow, trials ({TRIAL_LIMIT_S} s each) may time out; more or other demonstrations may help")
+                } else {
+                    note
+                };
+                ctx.publish_raw(ch::TRAIN_STATUS, Self::status(&req, now, cdsp::TrainStatus::DONE, 1.0, note, hash));
             }
             Err(why) => {
                 self.failed += 1;
@@ -211,5 +223,69 @@ impl Node for Trainer {
                 ctx.publish_raw(ch::TRAIN_STATUS, Self::status(&req, now, cdsp::TrainStatus::FAILED, 1.0, why, String::new()));
             }
         }
+    }
+}
+
+/// Above this settling time (s) the trainer warns. Calibrated on the lab's models: 7–16 s for
+/// models that pass all their trials, more than 60 s for the pouring model of
+/// `cdsp lab --tasks pouring --seed 1` (3/20 trials).
+pub const SLOW_SETTLING_S: f64 = 30.0;
+/// How long [`orientation_settling_s`] integrates before it gives up (s).
+pub const SETTLING_HORIZON_S: f64 = 60.0;
+/// The demonstrator's trial limit (s), for the warning's text.
+const TRIAL_LIMIT_S: f64 = 40.0;
+
+/// The slowest the model's orientation dynamics take from 5° off the goal, at rest, to within 1°
+/// and at rest (s), over starts turned about ± each axis; infinite if one does not get there in
+/// [`SETTLING_HORIZON_S`]. A certificate promises convergence, not a rate: this says how long the last degrees take,
+/// which is what makes a trial time out (docs/lab.md).
+pub fn orientation_settling_s(m: &PoseModel) -> f64 {
+    let q_g = m.goal().orientation;
+    let tol = 1f64.to_radians();
+    let mut worst: f64 = 0.0;
+    for i in 0..6 {
+        let mut axis = nalgebra::Vector3::zeros();
+        axis[i / 2] = if i % 2 == 0 { 1.0 } else { -1.0 };
+        // exp takes half the rotation angle.
+        let q0 = learner::quat::exp(&(axis * 2.5f64.to_radians())) * q_g;
+        let r = m.orientation.run_to_convergence(&q0, &nalgebra::Vector3::zeros(), &q_g, SETTLING_HORIZON_S, tol);
+        worst = worst.max(if r.converged { r.time } else { f64::INFINITY });
+    }
+    worst
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::lab::tasks;
+    use rand::SeedableRng;
+
+    #[test]
+    fn wire_insertion_orientation_settles_within_the_trial_limit() {
+        let task = tasks::by_name("wire-insertion").unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let demos: Vec<PoseDemo> = (0..4)
+            .map(|i| {
+                let start = tasks::jitter(&task.start, 0.03, 0.1, &mut rng);
+                let path = tasks::demo_path(&task, &start, &mut rng, 0.01);
+                PoseDemo {
+                    name: format!("demo {i}"),
+                    times: path.iter().map(|(t, _)| *t).collect(),
+                    poses: path
+                        .iter()
+                        .map(|(_, p)| learner::pose::Pose {
+                            position: [p.position.x, p.position.y, p.position.z],
+                            orientation: Quat::from_nalgebra(&p.orientation),
+                        })
+                        .collect(),
+                }
+            })
+            .collect();
+        let mut opts = PoseOptions::default();
+        opts.position.refine = learner::position::Refine::Trajectory;
+        let model = learner::pose::train(&demos, &opts).unwrap().model;
+        assert!(model.certified());
+        let s = orientation_settling_s(&model);
+        assert!(s > 0.0 && s < TRIAL_LIMIT_S, "settling time {s} s");
     }
 }
