@@ -1117,6 +1117,23 @@ impl OrientationModel {
         out
     }
 
+    /// The slowest time (s) from `from` rad off `q_g`, at rest, to within `to` rad and at rest
+    /// ([`OrientationModel::run_to_convergence`]), over starts turned about ± each axis;
+    /// infinite if one takes longer than `horizon`. The certificate promises convergence, not a
+    /// rate: this says how long the last degrees take.
+    pub fn settling_time(&self, q_g: &Quat, from: f64, to: f64, horizon: f64) -> f64 {
+        let mut worst: f64 = 0.0;
+        for i in 0..6 {
+            let mut axis = Vector3::zeros();
+            axis[i / 2] = if i % 2 == 0 { 1.0 } else { -1.0 };
+            // exp takes half the rotation angle.
+            let q0 = quat::exp(&(axis * (0.5 * from))) * *q_g;
+            let r = self.run_to_convergence(&q0, &Vector3::zeros(), q_g, horizon, to);
+            worst = worst.max(if r.converged { r.time } else { f64::INFINITY });
+        }
+        worst
+    }
+
     /// Integrate until the goal is reached at rest (angle < `tol`, `‖ω‖τ < tol`) or `horizon` s.
     pub fn run_to_convergence(
         &self,

@@ -204,10 +204,7 @@ mod tests {
         let mut q = arm.ik_global(&IkTarget::Pose(t.start), Some(&crate::lab::driver::NEUTRAL), &mut AttemptBudget::new(60), &opts).unwrap().q;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         for (_, p) in demo_path(t, &t.start, &mut rng, 0.05) {
-            match arm.ik_tracking(&IkTarget::Pose(p), &q, &IkOptions::default()) {
-                Ok(s) => q = s.q,
-                Err(_) => return 0.0,
-            }
+            q = arm.ik_tracking(&IkTarget::Pose(p), &q, &IkOptions::default()).unwrap_or_else(|e| panic!("{}: tracking IK lost the demonstration at {p:?}: {e}", t.name)).q;
         }
         let (lo, hi) = (arm.lower(), arm.upper());
         (0..7).map(|i| (q[i] - lo[i]).min(hi[i] - q[i])).fold(f64::INFINITY, f64::min)

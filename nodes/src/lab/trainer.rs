@@ -203,17 +203,15 @@ impl Node for Trainer {
                 self.trained += 1;
                 self.last = format!("{} → {}", req.task, &hash[..12.min(hash.len())]);
                 let settle = orientation_settling_s(&model);
-                let note = if settle.is_finite() {
+                let mut note = if settle.is_finite() {
                     format!("certified and published; orientation settles from 5° to 1° in up to {settle:.1} s")
                 } else {
-                    "certified and published; orientation settles from 5° to 1°".to_string() + &format!(" only after more than {SETTLING_HORIZON_S} s")
+                    format!("certified and published; orientation settles from 5° to 1° only after more than {SETTLING_HORIZON_S} s")
                 };
-                let note = if settle > SLOW_SETTLING_S {
+                if settle > SLOW_SETTLING_S {
+                    note += ": slow, trials may time out; more or other demonstrations may help";
                     tracing::warn!(task = req.task, "{note}");
-                    format!("{note}: slow, trials ({TRIAL_LIMIT_S} s each) may time out; more or other demonstrations may help")
-                } else {
-                    note
-                };
+                }
                 ctx.publish_raw(ch::TRAIN_STATUS, Self::status(&req, now, cdsp::TrainStatus::DONE, 1.0, note, hash));
             }
             Err(why) => {
@@ -232,26 +230,11 @@ impl Node for Trainer {
 pub const SLOW_SETTLING_S: f64 = 30.0;
 /// How long [`orientation_settling_s`] integrates before it gives up (s).
 pub const SETTLING_HORIZON_S: f64 = 60.0;
-/// The demonstrator's trial limit (s), for the warning's text.
-const TRIAL_LIMIT_S: f64 = 40.0;
-
 /// The slowest the model's orientation dynamics take from 5° off the goal, at rest, to within 1°
-/// and at rest (s), over starts turned about ± each axis; infinite if one does not get there in
-/// [`SETTLING_HORIZON_S`]. A certificate promises convergence, not a rate: this says how long the last degrees take,
-/// which is what makes a trial time out (docs/lab.md).
+/// and at rest (s); infinite beyond [`SETTLING_HORIZON_S`]. Lab trials time out after 40 s, and
+/// a slow settling is what made pouring trials time out (docs/lab.md).
 pub fn orientation_settling_s(m: &PoseModel) -> f64 {
-    let q_g = m.goal().orientation;
-    let tol = 1f64.to_radians();
-    let mut worst: f64 = 0.0;
-    for i in 0..6 {
-        let mut axis = nalgebra::Vector3::zeros();
-        axis[i / 2] = if i % 2 == 0 { 1.0 } else { -1.0 };
-        // exp takes half the rotation angle.
-        let q0 = learner::quat::exp(&(axis * 2.5f64.to_radians())) * q_g;
-        let r = m.orientation.run_to_convergence(&q0, &nalgebra::Vector3::zeros(), &q_g, SETTLING_HORIZON_S, tol);
-        worst = worst.max(if r.converged { r.time } else { f64::INFINITY });
-    }
-    worst
+    m.orientation.settling_time(&m.goal().orientation, 5f64.to_radians(), 1f64.to_radians(), SETTLING_HORIZON_S)
 }
 
 #[cfg(test)]
@@ -261,7 +244,7 @@ mod tests {
     use rand::SeedableRng;
 
     #[test]
-    fn wire_insertion_orientation_settles_within_the_trial_limit() {
+    fn wire_insertion_orientation_settles_without_a_warning() {
         let task = tasks::by_name("wire-insertion").unwrap();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
         let demos: Vec<PoseDemo> = (0..4)
@@ -286,6 +269,6 @@ mod tests {
         let model = learner::pose::train(&demos, &opts).unwrap().model;
         assert!(model.certified());
         let s = orientation_settling_s(&model);
-        assert!(s > 0.0 && s < TRIAL_LIMIT_S, "settling time {s} s");
+        assert!(s > 0.0 && s < SLOW_SETTLING_S, "settling time {s} s");
     }
 }
