@@ -31,8 +31,10 @@ use std::path::Path;
 
 /// Format tag of a pose model file.
 pub const FORMAT: &str = "cdsp-pose";
-/// Version of the pose model file.
-pub const VERSION: u32 = 1;
+/// Newest version of the pose model file. Version 2 is written only when the position model's
+/// warp has per-axis bump widths (position file version 3), so an older reader refuses such a
+/// model instead of misreading it; every other model is written as version 1.
+pub const VERSION: u32 = 2;
 
 /// A pose: position (m) and orientation (unit quaternion, scalar first).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -182,11 +184,20 @@ impl PoseModel {
         self.position_certificate.ok && self.orientation.certificate.ok
     }
 
+    /// The file version this model is written with (see [`VERSION`]).
+    pub fn file_version(&self) -> u32 {
+        if self.position.warp.as_ref().is_some_and(|w| w.has_axis_widths()) {
+            2
+        } else {
+            1
+        }
+    }
+
     /// sha256 (hex) over the canonical (compact JSON) serialisation of the model.
     pub fn content_hash(&self) -> String {
         let bytes = serde_json::to_vec(&BodyRef {
             format: FORMAT,
-            version: VERSION,
+            version: self.file_version(),
             model: self,
         })
         .expect("model serialises");
@@ -197,7 +208,7 @@ impl PoseModel {
     pub fn to_json(&self) -> String {
         let f = FileRepr {
             format: FORMAT.into(),
-            version: VERSION,
+            version: self.file_version(),
             model: self.clone(),
             sha256: self.content_hash(),
         };
@@ -216,14 +227,20 @@ impl PoseModel {
             return Err(bf(format!("not a {FORMAT} file")));
         }
         let ver = v.get("version").and_then(|f| f.as_u64()).unwrap_or(0);
-        if ver != VERSION as u64 {
+        if ver == 0 || ver > VERSION as u64 {
             return Err(bf(format!(
-                "version {ver} is not supported (this build reads version {VERSION})"
+                "version {ver} is not supported (this build reads versions 1 to {VERSION})"
             )));
         }
         let f: FileRepr =
             serde_json::from_value(v).map_err(|e| bf(format!("malformed pose model: {e}")))?;
         let mut model = f.model;
+        if ver != model.file_version() as u64 {
+            return Err(bf(format!(
+                "version {ver} does not match the content (a version {} model)",
+                model.file_version()
+            )));
+        }
         let h = model.content_hash();
         if h != f.sha256 {
             return Err(bf(format!(

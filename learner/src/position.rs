@@ -1091,16 +1091,17 @@ pub fn train_gmr(set: &DemoSet, opts: &TrainOptions) -> Result<GmrModel> {
 // Model files
 
 const FORMAT: &str = "cdsp.position_model";
-/// Version 1: Eq. 8 in `x`. Version 2 adds the optional warp; a file is written as version 1
-/// when the model has none, so older readers keep reading paper-faithful models, and never
-/// silently drop a warp they do not know.
-const VERSION: u32 = 2;
+/// Version 1: Eq. 8 in `x`. Version 2 adds the optional warp; version 3 its per-axis bump
+/// widths (3-D data of unequal extents). A file is written with the lowest version that holds
+/// the model, so older readers keep reading what they can, and never silently drop (or
+/// misread) a feature they do not know.
+const VERSION: u32 = 3;
 
 fn file_version(model: &PositionModel) -> u32 {
-    if model.warp.is_some() {
-        VERSION
-    } else {
-        1
+    match &model.warp {
+        None => 1,
+        Some(w) if w.has_axis_widths() => 3,
+        Some(_) => 2,
     }
 }
 
@@ -1156,6 +1157,9 @@ pub fn from_json(name: &str, text: &str) -> Result<(PositionModel, Certificate)>
     let mut model = f.model;
     if ver == 1 && model.warp.is_some() {
         return Err(bf("a version 1 file cannot carry a warp".into()));
+    }
+    if ver < 3 && model.warp.as_ref().is_some_and(|w| w.has_axis_widths()) {
+        return Err(bf(format!("a version {ver} file cannot carry per-axis warp widths (axis_sigma)")));
     }
     let h = content_hash(&model, &f.certificate);
     if h != f.sha256 {

@@ -48,8 +48,13 @@ pub struct Layer {
     /// Centres along each other coordinate (in coordinate order, skipping `j`); bump `m` sits at
     /// grid index `(m mod n₀, m div n₀)`.
     pub axes: Vec<Vec<f64>>,
-    /// Bump width σ (normalised units).
+    /// Bump width σ (normalised units), of every axis unless `axis_sigma` is given.
     pub sigma: f64,
+    /// Bump width per axis (normalised units), when the axes' grid spacings differ (3-D data
+    /// with unequal extents): each axis's factor is as wide as its own grid's spacing. Empty:
+    /// `sigma` for every axis (all 2-D warps, and every file before version 3).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub axis_sigma: Vec<f64>,
     /// Weights `w_m` (set through [`Warp::set_weights`], which keeps `t_goal` in step).
     w: Vec<f64>,
     /// `Σ_m w_m ψ_m(0)`, cached by [`Warp::prepare`] and [`Warp::set_weights`].
@@ -63,7 +68,19 @@ pub struct Layer {
     /// cached by [`Warp::prepare`]: the factor of the recurrence in [`gauss_axis`].
     #[serde(skip)]
     gamma: Vec<Option<f64>>,
+    /// Per axis: the factors of this axis equal those the warp computed for the same
+    /// coordinate in an earlier layer (same centres, same σ, coordinate not moved since), so an
+    /// in-order pass reuses them instead of recomputing (set by [`Warp::prepare`]).
+    #[serde(skip)]
+    reuse: [bool; 2],
 }
+
+/// Per coordinate (d ≤ 3), the one-dimensional Gaussian factors an in-order pass through the
+/// layers computed last for it; see [`Layer::reuse`].
+type AxisFactors = [[f64; MAX_PER_AXIS]; 3];
+
+/// The factors of the missing second axis of a 2-D warp's layers.
+const ONES: [f64; MAX_PER_AXIS] = [1.0; MAX_PER_AXIS];
 
 /// `exp(−h²/σ²)` for centres `c` evenly spaced by `h` (up to rounding; `inv_s2` = 1/σ²), or
 /// `None` if they are not, or there are fewer than three.
@@ -121,9 +138,132 @@ pub struct Warp {
     pub scale: f64,
     /// Layers, applied in order.
     pub layers: Vec<Layer>,
+    /// The layers as fixed-size arrays for [`Warp::pull_back`], when they have the trainer's
+    /// shapes (built by [`Warp::prepare`] and [`Warp::set_weights`]).
+    #[serde(skip)]
+    fast: FastCache,
+}
+
+/// Layers with `N0 × N1` bumps on uniform grids, copied into arrays: [`FastLayer::eval`] does
+/// the operations of [`Layer::eval_d`] in the same order (the same values, bit for bit) without
+/// the slices, `Option`s and bounds checks of the general code, which were a third of a
+/// warped `f(x)`.
+#[derive(Clone, Debug)]
+enum FastWarp {
+    /// d = 2, 8 bumps per layer (the trainer's 2-D warp).
+    G8x1(Vec<FastLayer<8, 1>>),
+    /// d = 3, 5 × 5 bumps per layer (the trainer's 3-D warp).
+    G5x5(Vec<FastLayer<5, 5>>),
+}
+
+/// Derived data: equal whenever the parameters are, so it takes no part in comparisons.
+#[derive(Clone, Debug, Default)]
+struct FastCache(Option<FastWarp>);
+
+impl PartialEq for FastCache {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+
+/// Most layers of the fast path (their gradients live on the stack).
+const FAST_MAX_LAYERS: usize = 8;
+
+#[derive(Clone, Debug)]
+struct FastLayer<const N0: usize, const N1: usize> {
+    j: usize,
+    /// The coordinates of the axes (the second is unused with one axis).
+    coord: [usize; 2],
+    /// Whether there is a second axis (d = 3).
+    two_axes: bool,
+    c0: [f64; N0],
+    c1: [f64; N1],
+    inv_s2: [f64; 2],
+    gamma: [f64; 2],
+    w: [[f64; N0]; N1],
+    t_goal: f64,
+    reuse: [bool; 2],
+}
+
+impl<const N0: usize, const N1: usize> FastLayer<N0, N1> {
+    /// The prepared `l` in arrays, if it has this shape on uniform grids.
+    fn from_layer(l: &Layer, d: usize) -> Option<Self> {
+        let two_axes = l.axes.len() == 2;
+        if l.axes.len() != d - 1 || l.axes[0].len() != N0 || (two_axes && l.axes[1].len() != N1) || (!two_axes && N1 != 1) {
+            return None;
+        }
+        let mut coord = [0usize; 2];
+        for (q, i) in (0..d).filter(|&i| i != l.j).enumerate() {
+            coord[q] = i;
+        }
+        let inv_s2 = [l.inv_s2(0), l.inv_s2(1)];
+        let gamma = [l.gamma_of(0, inv_s2[0])?, if two_axes { l.gamma_of(1, inv_s2[1])? } else { 0.0 }];
+        let mut w = [[0.0; N0]; N1];
+        for (b, wb) in l.w.chunks_exact(N0).enumerate() {
+            w[b].copy_from_slice(wb);
+        }
+        Some(FastLayer {
+            j: l.j,
+            coord,
+            two_axes,
+            c0: l.axes[0][..].try_into().ok()?,
+            c1: if two_axes { l.axes[1][..].try_into().ok()? } else { [0.0; N1] },
+            inv_s2,
+            gamma,
+            w,
+            t_goal: l.t_goal?,
+            reuse: l.reuse,
+        })
+    }
+
+    /// `t(y)`, and `∇t` into `grad`; `fac` as in [`Layer::eval`] for an in-order pass.
+    #[inline(always)]
+    fn eval<const D: usize>(&self, y: &[f64; D], grad: &mut [f64; D], fac: &mut [[f64; 8]; 3]) -> f64 {
+        let u0 = y[self.coord[0]];
+        let u1 = if self.two_axes { y[self.coord[1]] } else { 0.0 };
+        if !self.reuse[0] {
+            gauss_axis(u0, &self.c0, self.inv_s2[0], Some(self.gamma[0]), &mut fac[self.coord[0]][..N0]);
+        }
+        if self.two_axes && !self.reuse[1] {
+            gauss_axis(u1, &self.c1, self.inv_s2[1], Some(self.gamma[1]), &mut fac[self.coord[1]][..N1]);
+        }
+        let e0: [f64; N0] = fac[self.coord[0]][..N0].try_into().expect("N0 ≤ 8");
+        let e1: [f64; N1] = if self.two_axes { fac[self.coord[1]][..N1].try_into().expect("N1 ≤ 8") } else { [1.0; N1] };
+        let mut er0 = [0.0f64; N0];
+        for a in 0..N0 {
+            er0[a] = -e0[a] * (u0 - self.c0[a]) * self.inv_s2[0];
+        }
+        let (mut t1, mut g0, mut g1) = (0.0, 0.0, 0.0);
+        for b in 0..N1 {
+            let (mut sw, mut sr) = (0.0, 0.0);
+            for a in 0..N0 {
+                let w = self.w[b][a];
+                sw += w * e0[a];
+                sr += w * er0[a];
+            }
+            t1 += e1[b] * sw;
+            g0 += e1[b] * sr;
+            if self.two_axes {
+                g1 += -(u1 - self.c1[b]) * self.inv_s2[1] * e1[b] * sw;
+            }
+        }
+        grad[self.j] = 0.0;
+        grad[self.coord[0]] = g0;
+        if self.two_axes {
+            grad[self.coord[1]] = g1;
+        }
+        t1 - self.t_goal
+    }
 }
 
 impl Layer {
+    /// `1/σ²` of axis `q`.
+    #[inline]
+    fn inv_s2(&self, q: usize) -> f64 {
+        let s = self.axis_sigma.get(q).copied().unwrap_or(self.sigma);
+        1.0 / (s * s)
+    }
+
     /// The cached recurrence factor of axis `q`, or computed now if not cached.
     #[inline]
     fn gamma_of(&self, q: usize, inv_s2: f64) -> Option<f64> {
@@ -136,9 +276,9 @@ impl Layer {
     /// The factors of `ψ_m(0)`: each axis evaluated at 0 by the same code as at any other
     /// point, so that `t(goal) = 0` exactly.
     fn goal_factors(&self) -> [[f64; MAX_PER_AXIS]; 2] {
-        let inv_s2 = 1.0 / (self.sigma * self.sigma);
         let mut e = [[1.0f64; MAX_PER_AXIS]; 2];
         for (q, ax) in self.axes.iter().enumerate() {
+            let inv_s2 = self.inv_s2(q);
             gauss_axis(0.0, ax, inv_s2, self.gamma_of(q, inv_s2), &mut e[q]);
         }
         e
@@ -167,8 +307,7 @@ impl Layer {
 
     /// Refreshes the caches derived from the centres, σ and the weights.
     fn prepare(&mut self) {
-        let inv_s2 = 1.0 / (self.sigma * self.sigma);
-        self.gamma = self.axes.iter().map(|ax| grid_gamma(ax, inv_s2)).collect();
+        self.gamma = self.axes.iter().enumerate().map(|(q, ax)| grid_gamma(ax, self.inv_s2(q))).collect();
         let g = self.goal_factors();
         self.t_goal = Some(self.goal_sum(&g));
         self.goal = Some(Box::new(g));
@@ -179,36 +318,60 @@ impl Layer {
     /// `e0_a e1_b` of one-dimensional Gaussians, so `t = Σ_b e1_b Σ_a w_ab e0_a − (the same at
     /// the goal)` and `∇t` share the inner sums: two multiply-adds per bump (the goal term is cached), no bump table
     /// (`dpsi` is for training's backward pass).
+    ///
+    /// `fac` holds, per coordinate, the factors of the axes; with `in_order` (every earlier
+    /// layer of the warp was just evaluated, in order, with the same `fac`) the axes marked in
+    /// [`Layer::reuse`] are taken from it instead of recomputed: the same values, bit for bit.
     #[inline]
-    fn eval(&self, x: &[f64], grad: Option<&mut [f64]>, dpsi: Option<&mut [f64]>) -> f64 {
+    fn eval(&self, x: &[f64], grad: Option<&mut [f64]>, dpsi: Option<&mut [f64]>, fac: &mut AxisFactors, in_order: bool) -> f64 {
         let n0 = self.axes.first().map_or(1, |a| a.len());
         let n1 = self.axes.get(1).map_or(1, |a| a.len());
         // The trainer's grids (8 bumps for d = 2, 5 × 5 for d = 3) get loops of constant length.
         match (n0, n1) {
-            (8, 1) => self.eval_d(Fixed::<8>, Fixed::<1>, x, grad, dpsi),
-            (5, 5) => self.eval_d(Fixed::<5>, Fixed::<5>, x, grad, dpsi),
-            _ => self.eval_d(Dynamic(n0), Dynamic(n1), x, grad, dpsi),
+            (8, 1) => self.eval_d(Fixed::<8>, Fixed::<1>, x, grad, dpsi, fac, in_order),
+            (5, 5) => self.eval_d(Fixed::<5>, Fixed::<5>, x, grad, dpsi, fac, in_order),
+            _ => self.eval_d(Dynamic(n0), Dynamic(n1), x, grad, dpsi, fac, in_order),
         }
     }
 
+    /// [`Layer::eval`] on its own (no earlier layers evaluated), e.g. for the inverse.
+    fn eval_alone(&self, x: &[f64]) -> f64 {
+        let mut fac = [[0.0; MAX_PER_AXIS]; 3];
+        self.eval(x, None, None, &mut fac, false)
+    }
+
     /// [`Layer::eval`] with the grid's sizes `n0 × n1` as loop dimensions.
+    #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn eval_d<D0: Dim, D1: Dim>(&self, n0: D0, n1: D1, x: &[f64], grad: Option<&mut [f64]>, dpsi: Option<&mut [f64]>) -> f64 {
+    fn eval_d<D0: Dim, D1: Dim>(
+        &self,
+        n0: D0,
+        n1: D1,
+        x: &[f64],
+        grad: Option<&mut [f64]>,
+        dpsi: Option<&mut [f64]>,
+        fac: &mut AxisFactors,
+        in_order: bool,
+    ) -> f64 {
         let (n0, n1) = (n0.get(), n1.get());
-        let inv_s2 = 1.0 / (self.sigma * self.sigma);
+        let inv_s2 = [self.inv_s2(0), self.inv_s2(1)];
         let mut u = [0.0f64; 2];
+        let mut coord = [0usize; 2];
         let mut q = 0;
-        for (i, &xi) in x.iter().enumerate() {
+        for (i, &xi) in x.iter().enumerate().take(3) {
             if i != self.j && q < 2 {
                 u[q] = xi;
+                coord[q] = i;
                 q += 1;
             }
         }
-        let mut e = [[1.0f64; MAX_PER_AXIS]; 2];
-        for (q, ax) in self.axes.iter().enumerate() {
-            let n = if q == 0 { n0 } else { n1 };
-            gauss_axis(u[q], &ax[..n], inv_s2, self.gamma_of(q, inv_s2), &mut e[q][..n]);
+        for (q, ax) in self.axes.iter().enumerate().take(2) {
+            if !(in_order && self.reuse[q]) {
+                let n = if q == 0 { n0 } else { n1 };
+                gauss_axis(u[q], &ax[..n], inv_s2[q], self.gamma_of(q, inv_s2[q]), &mut fac[coord[q]][..n]);
+            }
         }
+        let e: [&[f64; MAX_PER_AXIS]; 2] = [&fac[coord[0]], if self.axes.len() > 1 { &fac[coord[1]] } else { &ONES }];
         let computed;
         let eg: &[[f64; MAX_PER_AXIS]; 2] = match &self.goal {
             Some(g) => g,
@@ -221,7 +384,7 @@ impl Layer {
         let mut er0 = [0.0f64; MAX_PER_AXIS];
         if let Some(ax) = self.axes.first() {
             for (a, &c) in ax[..n0].iter().enumerate() {
-                er0[a] = -e[0][a] * (u[0] - c) * inv_s2;
+                er0[a] = -e[0][a] * (u[0] - c) * inv_s2[0];
             }
         }
         let (e0, g0f) = (&e[0][..n0], &eg[0][..n0]);
@@ -237,7 +400,7 @@ impl Layer {
             t1 += e1 * sw;
             g0 += e1 * sr;
             if let Some(ax) = self.axes.get(1) {
-                g1 += -(u[1] - ax[b]) * inv_s2 * e1 * sw;
+                g1 += -(u[1] - ax[b]) * inv_s2[1] * e1 * sw;
             }
         }
         let t0 = match self.t_goal {
@@ -272,27 +435,33 @@ impl Layer {
 impl Warp {
     /// The identity warp with `layers` coupling layers (cycling over the coordinates) and
     /// `per_axis` bump centres per other coordinate on a grid over `range` (normalised units,
-    /// one `(lo, hi)` per coordinate).
+    /// one `(lo, hi)` per coordinate). Each axis's bumps are as wide as its grid's spacing;
+    /// where a layer's axes share one spacing that is its single `sigma`, otherwise `sigma` is
+    /// the smallest and `axis_sigma` has one width per axis. Since an axis's grid and width then
+    /// depend only on its coordinate, an in-order pass computes each coordinate's factors once
+    /// per change of that coordinate (see [`Layer::reuse`]), not once per layer that reads it.
     pub fn identity(d: usize, centre: Vec<f64>, scale: f64, layers: usize, per_axis: usize, range: &[(f64, f64)]) -> Self {
         let mut out = Vec::with_capacity(layers);
         let per_axis = per_axis.clamp(1, MAX_PER_AXIS);
         for l in 0..layers {
             let j = l % d;
             let mut axes = Vec::new();
-            let mut spacing = f64::INFINITY;
+            let mut widths = Vec::new();
             for (i, &(lo, hi)) in range.iter().enumerate().take(d) {
                 if i == j {
                     continue;
                 }
                 let step = if per_axis > 1 { (hi - lo) / (per_axis - 1) as f64 } else { hi - lo };
-                spacing = spacing.min(step.abs().max(1e-6));
+                widths.push(step.abs().max(1e-6));
                 axes.push((0..per_axis).map(|a| lo + step * a as f64).collect::<Vec<f64>>());
             }
             let n = axes.iter().map(|a| a.len()).product();
+            let spacing = widths.iter().copied().fold(f64::INFINITY, f64::min);
             let sigma = if spacing.is_finite() { spacing } else { 1.0 };
-            out.push(Layer { j, axes, sigma, w: vec![0.0; n], t_goal: None, goal: None, gamma: Vec::new() });
+            let axis_sigma = if widths.iter().all(|w| w.to_bits() == sigma.to_bits()) { Vec::new() } else { widths };
+            out.push(Layer { j, axes, sigma, axis_sigma, w: vec![0.0; n], t_goal: None, goal: None, gamma: Vec::new(), reuse: [false; 2] });
         }
-        let mut w = Warp { d, centre, scale, layers: out };
+        let mut w = Warp { d, centre, scale, layers: out, fast: FastCache::default() };
         w.prepare();
         w
     }
@@ -303,11 +472,89 @@ impl Warp {
         for l in &mut self.layers {
             l.prepare();
         }
+        // Which axes an in-order pass can take from the factors an earlier layer computed:
+        // `last[i]` is the (layer, axis) that last computed coordinate i's factors, cleared when
+        // a layer moves coordinate i.
+        let mut last: [Option<(usize, usize)>; 3] = [None; 3];
+        for li in 0..self.layers.len() {
+            let mut reuse = [false; 2];
+            let l = &self.layers[li];
+            let coords = (0..self.d.min(3)).filter(|&i| i != l.j);
+            for (q, i) in coords.enumerate().take(l.axes.len().min(2)) {
+                reuse[q] = last[i].is_some_and(|(pl, pq)| {
+                    let p = &self.layers[pl];
+                    p.inv_s2(pq).to_bits() == l.inv_s2(q).to_bits()
+                        && p.axes[pq].len() == l.axes[q].len()
+                        && p.axes[pq].iter().zip(&l.axes[q]).all(|(a, b)| a.to_bits() == b.to_bits())
+                });
+                last[i] = Some((li, q));
+            }
+            if let Some(s) = last.get_mut(l.j) {
+                *s = None;
+            }
+            self.layers[li].reuse = reuse;
+        }
+        self.build_fast();
+    }
+
+    /// Copy the layers into [`FastWarp`] if they have one of its shapes.
+    fn build_fast(&mut self) {
+        let d = self.d;
+        let all = |ls: &[Layer]| ls.len() <= FAST_MAX_LAYERS && !ls.is_empty();
+        self.fast = FastCache(match d {
+            2 if all(&self.layers) => {
+                self.layers.iter().map(|l| FastLayer::from_layer(l, d)).collect::<Option<Vec<_>>>().map(FastWarp::G8x1)
+            }
+            3 if all(&self.layers) => {
+                self.layers.iter().map(|l| FastLayer::from_layer(l, d)).collect::<Option<Vec<_>>>().map(FastWarp::G5x5)
+            }
+            _ => None,
+        });
+    }
+
+    /// [`Warp::pull_back`] through fixed-size layers (`D` = d); the same operations in the
+    /// same order as the general code.
+    #[inline(always)]
+    fn pull_back_fast<const D: usize, const N0: usize, const N1: usize, F: FnMut(&[f64], &mut [f64])>(
+        &self,
+        layers: &[FastLayer<N0, N1>],
+        x: &[f64],
+        out: &mut [f64],
+        mut field: F,
+    ) {
+        let mut y = [0.0f64; D];
+        for i in 0..D {
+            y[i] = (x[i] - self.centre[i]) / self.scale;
+        }
+        let mut fac = [[0.0f64; 8]; 3];
+        let mut grads = [[0.0f64; D]; FAST_MAX_LAYERS];
+        for (l, g) in layers.iter().zip(grads.iter_mut()) {
+            let t = l.eval(&y, g, &mut fac);
+            y[l.j] += t;
+        }
+        let mut z = [0.0f64; D];
+        for i in 0..D {
+            z[i] = self.centre[i] + self.scale * y[i];
+        }
+        let out = &mut out[..D];
+        field(&z, out);
+        for (l, g) in layers.iter().zip(grads.iter()).rev() {
+            let mut s = 0.0;
+            for i in 0..D {
+                s += g[i] * out[i];
+            }
+            out[l.j] -= s;
+        }
     }
 
     /// Number of weights.
     pub fn n_weights(&self) -> usize {
         self.layers.iter().map(|l| l.w.len()).sum()
+    }
+
+    /// Does any layer have per-axis bump widths (a model-file version 3 feature)?
+    pub fn has_axis_widths(&self) -> bool {
+        self.layers.iter().any(|l| !l.axis_sigma.is_empty())
     }
 
     /// Is every weight zero (φ = identity)?
@@ -334,7 +581,10 @@ impl Warp {
                     l.w.len()
                 ));
             }
-            if !(l.sigma > 0.0) || l.w.iter().chain(l.axes.iter().flatten()).any(|v| !v.is_finite()) {
+            if !l.axis_sigma.is_empty() && l.axis_sigma.len() != l.axes.len() {
+                return Err(format!("warp layer {i}: {} bump widths for {} axes", l.axis_sigma.len(), l.axes.len()));
+            }
+            if !(l.sigma > 0.0) || l.axis_sigma.iter().any(|&s| !(s > 0.0)) || l.w.iter().chain(l.axes.iter().flatten()).chain(&l.axis_sigma).any(|v| !v.is_finite()) {
                 return Err(format!("warp layer {i}: non-finite or non-positive parameters"));
             }
         }
@@ -343,8 +593,9 @@ impl Warp {
 
     /// `φ̃` on normalised coordinates, in place.
     pub fn forward_norm(&self, x: &mut [f64]) {
+        let mut fac = [[0.0; MAX_PER_AXIS]; 3];
         for l in &self.layers {
-            let t = l.eval(x, None, None);
+            let t = l.eval(x, None, None, &mut fac, true);
             x[l.j] += t;
         }
     }
@@ -360,7 +611,7 @@ impl Warp {
     pub fn invert(&self, z: &[f64]) -> Vec<f64> {
         let mut y: Vec<f64> = z.iter().zip(&self.centre).map(|(a, c)| (a - c) / self.scale).collect();
         for l in self.layers.iter().rev() {
-            let t = l.eval(&y, None, None);
+            let t = l.eval_alone(&y);
             y[l.j] -= t;
         }
         y.iter().zip(&self.centre).map(|(a, c)| c + self.scale * a).collect()
@@ -368,7 +619,17 @@ impl Warp {
 
     /// `z = φ(x)` (data units) and `v = Jφ(x)⁻¹ f` for the `f` that `field` returns at `z`.
     /// `x` and `out` have length d ≤ 16.
-    pub fn pull_back<F: FnMut(&[f64], &mut [f64])>(&self, x: &[f64], out: &mut [f64], mut field: F) {
+    #[inline]
+    pub fn pull_back<F: FnMut(&[f64], &mut [f64])>(&self, x: &[f64], out: &mut [f64], field: F) {
+        match &self.fast.0 {
+            Some(FastWarp::G8x1(ls)) => self.pull_back_fast::<2, 8, 1, F>(ls, x, out, field),
+            Some(FastWarp::G5x5(ls)) => self.pull_back_fast::<3, 5, 5, F>(ls, x, out, field),
+            None => self.pull_back_general(x, out, field),
+        }
+    }
+
+    /// [`Warp::pull_back`] for any layer shapes.
+    fn pull_back_general<F: FnMut(&[f64], &mut [f64])>(&self, x: &[f64], out: &mut [f64], mut field: F) {
         let d = self.d;
         let nl = self.layers.len();
         // Gradients of every layer at its input, for the inverse Jacobian (on the stack up to 64
@@ -386,8 +647,9 @@ impl Warp {
         for i in 0..d {
             y[i] = (x[i] - self.centre[i]) / self.scale;
         }
+        let mut fac = [[0.0; MAX_PER_AXIS]; 3];
         for (li, l) in self.layers.iter().enumerate() {
-            let t = l.eval(&y[..d], Some(&mut grads[li * d..(li + 1) * d]), None);
+            let t = l.eval(&y[..d], Some(&mut grads[li * d..(li + 1) * d]), None, &mut fac, true);
             y[l.j] += t;
         }
         let mut z = [0.0f64; 16];
@@ -418,10 +680,11 @@ impl Warp {
     pub fn forward_norm_taped(&self, x: &mut [f64], tape: &mut [f64]) {
         let d = self.d;
         let mut off = 0;
+        let mut fac = [[0.0; MAX_PER_AXIS]; 3];
         for l in &self.layers {
             let nw = l.w.len();
             let (dpsi, rest) = tape[off..off + nw + d].split_at_mut(nw);
-            let t = l.eval(x, Some(rest), Some(dpsi));
+            let t = l.eval(x, Some(rest), Some(dpsi), &mut fac, true);
             x[l.j] += t;
             off += nw + d;
         }
@@ -465,6 +728,7 @@ impl Warp {
             l.t_goal = l.goal.as_deref().map(|g| l.goal_sum(g));
             off += n;
         }
+        self.build_fast();
     }
 }
 
@@ -478,6 +742,51 @@ mod tests {
         let ws: Vec<f64> = (0..n).map(|i| 0.3 * ((i as f64) * 1.7).sin()).collect();
         w.set_weights(&ws);
         w
+    }
+
+    /// The trainer's shapes: 8 bumps in 2-D, 5 × 5 in 3-D, here with unequal extents per axis.
+    fn trainer_shaped(d: usize) -> Warp {
+        let range: Vec<(f64, f64)> = (0..d).map(|i| (-1.0 - 0.3 * i as f64, 0.8 + 0.45 * i as f64)).collect();
+        let mut w = Warp::identity(d, vec![0.2; d], 1.5, 4, if d == 2 { 8 } else { 5 }, &range);
+        let n = w.n_weights();
+        w.set_weights(&(0..n).map(|i| 0.25 * ((i as f64) * 0.9).sin()).collect::<Vec<_>>());
+        w
+    }
+
+    #[test]
+    fn fast_path_and_factor_reuse_give_the_general_values_bit_for_bit() {
+        for d in [2, 3] {
+            let w = trainer_shaped(d);
+            assert!(w.fast.0.is_some(), "d = {d}: the trainer's shapes take the fast path");
+            assert_eq!(w.has_axis_widths(), d == 3, "unequal extents give per-axis widths in 3-D only");
+            if d == 3 {
+                // Layers move x0, x1, x2, x0: layer 1 reads x2 as layer 0 left it, layer 2
+                // reads x0 as layer 1 did, layer 3 reads x1 as layer 2 did.
+                let r: Vec<[bool; 2]> = w.layers.iter().map(|l| l.reuse).collect();
+                assert_eq!(r, vec![[false, false], [false, true], [true, false], [true, false]]);
+            }
+            let field = |z: &[f64], o: &mut [f64]| {
+                for i in 0..z.len() {
+                    o[i] = -z[i] + 0.3 * z[(i + 1) % z.len()].sin();
+                }
+            };
+            for s in 0..200 {
+                let x: Vec<f64> = (0..d).map(|i| ((s * 7 + i * 3) as f64 * 0.37).sin() * 2.5).collect();
+                let (mut a, mut b) = (vec![0.0; d], vec![0.0; d]);
+                w.pull_back(&x, &mut a, field);
+                w.pull_back_general(&x, &mut b, field);
+                assert_eq!(a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), b.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), "d = {d}, x = {x:?}");
+                // An in-order pass (reusing factors) against each layer on its own.
+                let mut y = x.clone();
+                w.forward_norm(&mut y);
+                let mut y2 = x.clone();
+                for l in &w.layers {
+                    let t = l.eval_alone(&y2);
+                    y2[l.j] += t;
+                }
+                assert_eq!(y, y2, "d = {d}");
+            }
+        }
     }
 
     #[test]

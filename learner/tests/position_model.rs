@@ -76,6 +76,27 @@ fn three_dimensional_model_trains_and_certifies() {
     assert_eq!(rep.model.dim(), 3);
     let c2 = certify(&rep.model, set.radius(), 3.0, 16);
     assert_eq!(c2, rep.certificate);
+    // The demos' extents differ per axis (z spans a third of x and y), so the warp's bumps have
+    // per-axis widths: a version 3 file, which an older version number cannot carry.
+    // (The trainer keeps its warp only where it follows the demos better; this one is set.)
+    let mut model = rep.model.clone();
+    let range = [(-1.0, 1.2), (-0.9, 1.1), (-0.3, 0.4)];
+    let mut w = learner::warp::Warp::identity(3, model.goal.clone(), set.radius(), 4, 5, &range);
+    let n = w.n_weights();
+    w.set_weights(&(0..n).map(|i| 0.1 * (i as f64 * 0.7).sin()).collect::<Vec<_>>());
+    assert!(w.has_axis_widths());
+    model.warp = Some(w);
+    model.rebuild().unwrap();
+    let cert = certify(&model, set.radius(), 3.0, 16);
+    assert!(cert.ok, "{cert:?}");
+    let text = position::to_json(&model, &cert);
+    assert!(text.contains("\"version\": 3") && text.contains("axis_sigma"), "{}", &text[..200]);
+    let (m2, _) = position::from_json("m3.json", &text).unwrap();
+    for x in [[0.3, 0.2, 0.1], [-1.0, 2.0, 0.5], [5.0, -4.0, 3.0]] {
+        assert_eq!(m2.velocity(&x), model.velocity(&x));
+    }
+    let e = position::from_json("m2.json", &text.replacen("\"version\": 3", "\"version\": 2", 1)).unwrap_err().to_string();
+    assert!(e.contains("m2.json") && e.contains("per-axis warp widths"), "{e}");
 }
 
 #[test]
