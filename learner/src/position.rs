@@ -184,7 +184,8 @@ pub struct PositionModel {
 #[derive(Clone, Debug)]
 struct Fast {
     gating: Gating,
-    /// `A_k` flat, k × d × d row-major.
+    /// `A_k` flat and transposed, k × d × d (`A_k[r][c]` at `k d² + c d + r`), so that the
+    /// products of one column with `e_c` for every row are contiguous (SIMD lanes).
     a: Vec<f64>,
 }
 
@@ -240,8 +241,8 @@ impl PositionModel {
             if ak.len() != d || ak.iter().any(|r| r.len() != d) {
                 return Err(bad(format!("an A_k is not {d}×{d}")));
             }
-            for r in ak {
-                af.extend_from_slice(r);
+            for c in 0..d {
+                af.extend(ak.iter().map(|r| r[c]));
             }
         }
         if af.iter().chain(self.goal.iter()).any(|v| !v.is_finite()) || !self.gamma.is_finite() {
@@ -315,9 +316,14 @@ impl PositionModel {
         let d = dim.get();
         let (x, out, goal) = (&x[..d], &mut out[..d], &self.goal[..d]);
         let k = fast.gating.k();
-        let mut hbuf = [0.0f64; STACK_K];
+        // Zeroing a buffer for the largest K on every call cost more than some of the sums.
+        let mut hsmall = [0.0f64; 16];
+        let mut hbuf;
         let mut hvec;
-        let h: &mut [f64] = if k <= STACK_K {
+        let h: &mut [f64] = if k <= hsmall.len() {
+            &mut hsmall[..k]
+        } else if k <= STACK_K {
+            hbuf = [0.0f64; STACK_K];
             &mut hbuf[..k]
         } else {
             hvec = vec![0.0; k];
@@ -333,12 +339,15 @@ impl PositionModel {
             if hk < 1e-300 {
                 continue;
             }
-            for r in 0..d {
-                let mut s = 0.0;
-                for c in 0..d {
-                    s += a[r * d + c] * e[c];
+            // s_r = Σ_c A_k[r][c] e_c for all r at once; each s_r adds in the order c = 0, 1, …
+            let mut s = [0.0f64; 16];
+            for c in 0..d {
+                for r in 0..d {
+                    s[r] += a[c * d + r] * e[c];
                 }
-                out[r] += hk * s;
+            }
+            for r in 0..d {
+                out[r] += hk * s[r];
             }
         }
     }

@@ -180,7 +180,8 @@ struct FastLayer<const N0: usize, const N1: usize> {
     c1: [f64; N1],
     inv_s2: [f64; 2],
     gamma: [f64; 2],
-    w: [[f64; N0]; N1],
+    /// Weights transposed: `wt[a][b] = w_ab`.
+    wt: [[f64; N1]; N0],
     t_goal: f64,
     reuse: [bool; 2],
 }
@@ -198,9 +199,11 @@ impl<const N0: usize, const N1: usize> FastLayer<N0, N1> {
         }
         let inv_s2 = [l.inv_s2(0), l.inv_s2(1)];
         let gamma = [l.gamma_of(0, inv_s2[0])?, if two_axes { l.gamma_of(1, inv_s2[1])? } else { 0.0 }];
-        let mut w = [[0.0; N0]; N1];
+        let mut wt = [[0.0; N1]; N0];
         for (b, wb) in l.w.chunks_exact(N0).enumerate() {
-            w[b].copy_from_slice(wb);
+            for a in 0..N0 {
+                wt[a][b] = wb[a];
+            }
         }
         Some(FastLayer {
             j: l.j,
@@ -210,7 +213,7 @@ impl<const N0: usize, const N1: usize> FastLayer<N0, N1> {
             c1: if two_axes { l.axes[1][..].try_into().ok()? } else { [0.0; N1] },
             inv_s2,
             gamma,
-            w,
+            wt,
             t_goal: l.t_goal?,
             reuse: l.reuse,
         })
@@ -233,18 +236,25 @@ impl<const N0: usize, const N1: usize> FastLayer<N0, N1> {
         for a in 0..N0 {
             er0[a] = -e0[a] * (u0 - self.c0[a]) * self.inv_s2[0];
         }
+        // sw_b = Σ_a w_ab e0_a and sr_b = Σ_a w_ab er0_a for every b at once, over the
+        // transposed weights: the loop over b is contiguous, so it runs in SIMD lanes; each lane
+        // adds in the order a = 0, 1, …, as the scalar code does.
+        let mut sw = [0.0f64; N1];
+        let mut sr = [0.0f64; N1];
+        for a in 0..N0 {
+            let (e, r) = (e0[a], er0[a]);
+            let wa = &self.wt[a];
+            for b in 0..N1 {
+                sw[b] += wa[b] * e;
+                sr[b] += wa[b] * r;
+            }
+        }
         let (mut t1, mut g0, mut g1) = (0.0, 0.0, 0.0);
         for b in 0..N1 {
-            let (mut sw, mut sr) = (0.0, 0.0);
-            for a in 0..N0 {
-                let w = self.w[b][a];
-                sw += w * e0[a];
-                sr += w * er0[a];
-            }
-            t1 += e1[b] * sw;
-            g0 += e1[b] * sr;
+            t1 += e1[b] * sw[b];
+            g0 += e1[b] * sr[b];
             if self.two_axes {
-                g1 += -(u1 - self.c1[b]) * self.inv_s2[1] * e1[b] * sw;
+                g1 += -(u1 - self.c1[b]) * self.inv_s2[1] * e1[b] * sw[b];
             }
         }
         grad[self.j] = 0.0;
