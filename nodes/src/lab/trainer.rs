@@ -73,6 +73,18 @@ impl Trainer {
                     .collect(),
             })
             .collect();
+        let fit = learner::pose::train(&demos, &Self::options(req)).map_err(|e| e.to_string())?;
+        for w in &fit.warnings {
+            tracing::warn!(task = req.task, "{w}");
+        }
+        if !fit.model.certified() {
+            return Err("the trained model failed its certificate; not publishing it".into());
+        }
+        Ok(fit.model)
+    }
+
+    /// The learner settings for a request.
+    fn options(req: &cdsp::TrainRequest) -> PoseOptions {
         let mut opts = PoseOptions::default();
         // The metric-search model (`Refine::Trajectory`), not the learner's default gradient +
         // warp: in the default lab session (with the block-assembly geometry before 2026-12-15)
@@ -88,14 +100,7 @@ impl Trainer {
         }
         opts.position.seed = req.seed as u64;
         opts.orientation.seed = req.seed as u64;
-        let fit = learner::pose::train(&demos, &opts).map_err(|e| e.to_string())?;
-        for w in &fit.warnings {
-            tracing::warn!(task = req.task, "{w}");
-        }
-        if !fit.model.certified() {
-            return Err("the trained model failed its certificate; not publishing it".into());
-        }
-        Ok(fit.model)
+        opts
     }
 
     fn model_message(req: &cdsp::TrainRequest, m: &PoseModel, now: i64) -> cdsp::PoseModel {
@@ -264,8 +269,8 @@ mod tests {
                 }
             })
             .collect();
-        let mut opts = PoseOptions::default();
-        opts.position.refine = learner::position::Refine::Trajectory;
+        // The settings the trainer uses for a request with defaults.
+        let opts = Trainer::options(&cdsp::TrainRequest { task: task.name.into(), ..Default::default() });
         let model = learner::pose::train(&demos, &opts).unwrap().model;
         assert!(model.certified());
         let s = orientation_settling_s(&model);
