@@ -5,16 +5,13 @@ use std::path::PathBuf;
 
 fn main() {
     println!("cargo:rerun-if-changed=wrapper.h");
-    let lib = pkg_config::Config::new()
-        .atleast_version("1.3")
-        .probe("lcm")
-        .unwrap_or_else(|e| {
-            panic!(
-                "LCM not found through pkg-config ({e}).\n\
+    let lib = pkg_config::Config::new().atleast_version("1.3").probe("lcm").unwrap_or_else(|e| {
+        panic!(
+            "LCM not found through pkg-config ({e}).\n\
                  Install it with: apt-get install liblcm-dev libglib2.0-dev pkg-config\n\
                  (tools/test does this for you)."
-            )
-        });
+        )
+    });
     let mut builder = bindgen::Builder::default()
         .header("wrapper.h")
         .allowlist_function("lcm_.*")

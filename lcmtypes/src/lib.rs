@@ -70,14 +70,10 @@ pub trait LcmMessage: Sized + Clone + PartialEq + std::fmt::Debug + Default {
             });
         }
         let mut r = wire::Reader::new(bytes);
-        r.u64()
-            .map_err(|p| DecodeError::field(Self::TYPE_NAME, "(fingerprint)", p))?;
+        r.u64().map_err(|p| DecodeError::field(Self::TYPE_NAME, "(fingerprint)", p))?;
         let v = Self::decode_body(&mut r)?;
         if r.remaining() != 0 {
-            return Err(DecodeError::TrailingBytes {
-                type_name: Self::TYPE_NAME,
-                extra: r.remaining(),
-            });
+            return Err(DecodeError::TrailingBytes { type_name: Self::TYPE_NAME, extra: r.remaining() });
         }
         Ok(v)
     }
@@ -112,10 +108,7 @@ mod tests {
         fps.sort();
         fps.dedup();
         assert_eq!(fps.len(), all.len(), "fingerprints are unique");
-        assert_eq!(
-            type_name_of(cdsp::PoseModel::FINGERPRINT),
-            Some("cdsp.pose_model_t")
-        );
+        assert_eq!(type_name_of(cdsp::PoseModel::FINGERPRINT), Some("cdsp.pose_model_t"));
         assert_eq!(type_name_of(0), None);
         for (name, fp) in all {
             let bytes = encode_json(name, &default_json(name)).unwrap();
@@ -159,10 +152,7 @@ mod tests {
         assert_eq!(cdsp::JointCommand::RAW_POSITION, 4);
         assert_eq!(cdsp::DemoControl::DISCARD, 3);
         assert_eq!(cdsp::PlanStatus::CONVERGED, 2);
-        let e = cdsp::EndpointState {
-            orientation: [1.0, 0.0, 0.0, 0.0],
-            ..Default::default()
-        };
+        let e = cdsp::EndpointState { orientation: [1.0, 0.0, 0.0, 0.0], ..Default::default() };
         // fingerprint, utime, arm (4 + NUL), 3 + 4 + 3 + 3 doubles
         assert_eq!(e.encode().unwrap().len(), 8 + 8 + 5 + 13 * 8);
         let pm = cdsp::PoseModel::default();

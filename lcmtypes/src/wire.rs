@@ -57,11 +57,7 @@ impl<'a> Reader<'a> {
 
     fn take(&mut self, n: usize) -> Result<&'a [u8], FieldProblem> {
         if n > self.remaining() {
-            return Err(FieldProblem::Truncated {
-                offset: self.pos,
-                needed: n,
-                remaining: self.remaining(),
-            });
+            return Err(FieldProblem::Truncated { offset: self.pos, needed: n, remaining: self.remaining() });
         }
         let s = &self.buf[self.pos..self.pos + n];
         self.pos += n;
@@ -98,9 +94,7 @@ impl<'a> Reader<'a> {
         }
         match std::str::from_utf8(body) {
             Ok(s) => Ok(s.to_string()),
-            Err(e) => Err(FieldProblem::BadUtf8 {
-                valid_up_to: e.valid_up_to(),
-            }),
+            Err(e) => Err(FieldProblem::BadUtf8 { valid_up_to: e.valid_up_to() }),
         }
     }
 
@@ -114,11 +108,7 @@ impl<'a> Reader<'a> {
     pub fn check_count(&self, count: usize, elem_min: usize) -> Result<(), FieldProblem> {
         let needed = count as u128 * elem_min.max(1) as u128;
         if needed > self.remaining() as u128 {
-            return Err(FieldProblem::LengthExceedsInput {
-                count,
-                needed,
-                remaining: self.remaining(),
-            });
+            return Err(FieldProblem::LengthExceedsInput { count, needed, remaining: self.remaining() });
         }
         Ok(())
     }
@@ -136,9 +126,7 @@ pub fn length(v: i64) -> Result<usize, FieldProblem> {
 /// scalar takes at least `base` bytes (saturating; a negative dimension counts as 0, it is
 /// refused when that dimension is read).
 pub fn elem_min(inner_dims: &[i64], base: usize) -> usize {
-    inner_dims.iter().fold(base, |acc, d| {
-        acc.saturating_mul((*d).max(0).try_into().unwrap_or(usize::MAX))
-    })
+    inner_dims.iter().fold(base, |acc, d| acc.saturating_mul((*d).max(0).try_into().unwrap_or(usize::MAX)))
 }
 
 /// Converts the elements read for a fixed dimension into an array.
@@ -232,10 +220,7 @@ pub struct JsonProblem {
 
 impl JsonProblem {
     fn new(problem: impl Into<String>) -> JsonProblem {
-        JsonProblem {
-            path: String::new(),
-            problem: problem.into(),
-        }
+        JsonProblem { path: String::new(), problem: problem.into() }
     }
     fn prefixed(mut self, prefix: &str) -> JsonProblem {
         self.path = format!("{prefix}{}", self.path);
@@ -258,12 +243,10 @@ macro_rules! json_int {
                 Value::from(*self)
             }
             fn from_json_value(v: &Value) -> Result<Self, JsonProblem> {
-                let i = v
-                    .as_i64()
-                    .ok_or_else(|| JsonProblem::new(format!("expected an integer, found {v}")))?;
-                <$t>::try_from(i).map_err(|_| {
-                    JsonProblem::new(format!("{i} is out of range for {}", stringify!($t)))
-                })
+                let i =
+                    v.as_i64().ok_or_else(|| JsonProblem::new(format!("expected an integer, found {v}")))?;
+                <$t>::try_from(i)
+                    .map_err(|_| JsonProblem::new(format!("{i} is out of range for {}", stringify!($t))))
             }
         }
     };
@@ -276,16 +259,12 @@ json_int!(u8);
 
 impl Json for f64 {
     fn to_json_value(&self) -> Value {
-        serde_json::Number::from_f64(*self)
-            .map(Value::Number)
-            .unwrap_or(Value::Null)
+        serde_json::Number::from_f64(*self).map(Value::Number).unwrap_or(Value::Null)
     }
     fn from_json_value(v: &Value) -> Result<Self, JsonProblem> {
         match v {
             Value::Null => Ok(f64::NAN),
-            _ => v
-                .as_f64()
-                .ok_or_else(|| JsonProblem::new(format!("expected a number, found {v}"))),
+            _ => v.as_f64().ok_or_else(|| JsonProblem::new(format!("expected a number, found {v}"))),
         }
     }
 }
@@ -304,8 +283,7 @@ impl Json for bool {
         Value::Bool(*self)
     }
     fn from_json_value(v: &Value) -> Result<Self, JsonProblem> {
-        v.as_bool()
-            .ok_or_else(|| JsonProblem::new(format!("expected true or false, found {v}")))
+        v.as_bool().ok_or_else(|| JsonProblem::new(format!("expected true or false, found {v}")))
     }
 }
 
@@ -321,9 +299,7 @@ impl Json for String {
 }
 
 fn json_list<T: Json>(v: &Value) -> Result<Vec<T>, JsonProblem> {
-    let a = v
-        .as_array()
-        .ok_or_else(|| JsonProblem::new(format!("expected a list, found {v}")))?;
+    let a = v.as_array().ok_or_else(|| JsonProblem::new(format!("expected a list, found {v}")))?;
     a.iter()
         .enumerate()
         .map(|(i, e)| T::from_json_value(e).map_err(|p| p.prefixed(&format!("[{i}]"))))
@@ -346,36 +322,25 @@ impl<T: Json, const N: usize> Json for [T; N] {
     fn from_json_value(v: &Value) -> Result<Self, JsonProblem> {
         let list: Vec<T> = json_list(v)?;
         let n = list.len();
-        list.try_into().map_err(|_| {
-            JsonProblem::new(format!(
-                "expected a list of exactly {N} elements, found {n}"
-            ))
-        })
+        list.try_into()
+            .map_err(|_| JsonProblem::new(format!("expected a list of exactly {N} elements, found {n}")))
     }
 }
 
 /// The object of a struct's JSON, refusing keys that are not fields (a typo would otherwise be
 /// silently ignored).
-pub fn json_object<'v>(
-    v: &'v Value,
-    fields: &[&str],
-) -> Result<&'v Map<String, Value>, JsonProblem> {
-    let o = v
-        .as_object()
-        .ok_or_else(|| JsonProblem::new(format!("expected an object, found {v}")))?;
+pub fn json_object<'v>(v: &'v Value, fields: &[&str]) -> Result<&'v Map<String, Value>, JsonProblem> {
+    let o = v.as_object().ok_or_else(|| JsonProblem::new(format!("expected an object, found {v}")))?;
     if let Some(k) = o.keys().find(|k| !fields.contains(&k.as_str())) {
-        return Err(JsonProblem::new(format!(
-            "unknown field `{k}` (the fields are: {})",
-            fields.join(", ")
-        )));
+        return Err(JsonProblem::new(format!("unknown field `{k}` (the fields are: {})", fields.join(", "))));
     }
     Ok(o)
 }
 
 /// One field of a struct's JSON.
 pub fn json_field<T: Json>(o: &Map<String, Value>, name: &str) -> Result<T, JsonProblem> {
-    let v = o.get(name).ok_or_else(|| {
-        JsonProblem::new(format!("missing field `{name}`")).prefixed(&format!(".{name}"))
-    })?;
+    let v = o
+        .get(name)
+        .ok_or_else(|| JsonProblem::new(format!("missing field `{name}`")).prefixed(&format!(".{name}")))?;
     T::from_json_value(v).map_err(|p| p.prefixed(&format!(".{name}")))
 }

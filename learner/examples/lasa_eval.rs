@@ -1,7 +1,10 @@
 //! The LASA benchmark without the CLI (same library call as `cdsp bench lasa`), for
 //! development and when the `cdsp` binary is not buildable:
 //! `cargo run --release -p learner --example lasa_eval -- [--k N] [--gamma G] [--refine none|paper|traj|grad] [--warp LAYERS] [--bumps N] [--iters N] [--em-restarts N] [--shapes A,B] [--out DIR] [--no-plots]`
-use learner::{bench_lasa, lasa, position::{Refine, TrainOptions}};
+use learner::{
+    bench_lasa, lasa,
+    position::{Refine, TrainOptions},
+};
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -19,15 +22,29 @@ fn main() {
             "--iters" => o.gradient_iterations = v.parse().expect("--iters N"),
             "--em-restarts" => o.em_restarts = v.parse().expect("--em-restarts N"),
             "--bumps" => o.warp_bumps = v.parse().expect("--bumps N"),
-            "--refine" => o.refine = match v.as_str() { "none" => Refine::None, "paper" => Refine::Paper, "traj" | "trajectory" => Refine::Trajectory, _ => Refine::Gradient },
+            "--refine" => {
+                o.refine = match v.as_str() {
+                    "none" => Refine::None,
+                    "paper" => Refine::Paper,
+                    "traj" | "trajectory" => Refine::Trajectory,
+                    _ => Refine::Gradient,
+                }
+            }
             "--shapes" => shapes = v.split(',').map(String::from).collect(),
             "--out" => out = v.into(),
-            "--no-plots" => { plots = false; i += 1; continue; }
+            "--no-plots" => {
+                plots = false;
+                i += 1;
+                continue;
+            }
             a => panic!("unknown argument {a}"),
         }
         i += 2;
     }
     let dir = lasa::ensure_lasa(&lasa::data_dir()).expect("LASA data");
-    let (_, _, md) = bench_lasa::run_benchmark(&dir, &shapes, &o, &out, plots, &mut |i, n| eprintln!("[{}/{}] {n}", i + 1, shapes.len())).expect("benchmark");
+    let (_, _, md) = bench_lasa::run_benchmark(&dir, &shapes, &o, &out, plots, &mut |i, n| {
+        eprintln!("[{}/{}] {n}", i + 1, shapes.len())
+    })
+    .expect("benchmark");
     print!("{md}");
 }

@@ -125,7 +125,11 @@ fn median(v: &mut [f64]) -> f64 {
     }
     v.sort_by(|a, b| a.total_cmp(b));
     let n = v.len();
-    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
 }
 
 /// Summarise shape results.
@@ -208,8 +212,16 @@ pub fn run_benchmark(
     for r in &results {
         md += &format!(
             "| {} | {} | {:.2} | {:.1} | {:.1} | {:.2} | {:.0} | {} | {}/{} |\n",
-            r.name, r.k, r.train_seconds, r.sea_mm2, r.sea_std_mm2, r.vrms, r.dtw,
-            if r.certificate_ok { "ok" } else { "FAIL" }, r.far_starts_converged, r.far_starts_total
+            r.name,
+            r.k,
+            r.train_seconds,
+            r.sea_mm2,
+            r.sea_std_mm2,
+            r.vrms,
+            r.dtw,
+            if r.certificate_ok { "ok" } else { "FAIL" },
+            r.far_starts_converged,
+            r.far_starts_total
         );
     }
     md += &format!(

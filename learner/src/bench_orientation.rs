@@ -74,12 +74,7 @@ impl Default for BenchConfig {
 impl BenchConfig {
     /// The data set these settings describe.
     pub fn synthetic(&self) -> SyntheticConfig {
-        SyntheticConfig {
-            n: self.n,
-            duration_s: self.duration_s,
-            samples: self.samples,
-            seed: self.seed,
-        }
+        SyntheticConfig { n: self.n, duration_s: self.duration_s, samples: self.samples, seed: self.seed }
     }
 }
 
@@ -155,12 +150,7 @@ pub struct BenchReport {
 
 /// Mean log-quaternion error, its maximum and the final one, between a demo and a rollout.
 pub fn log_errors(demo: &OrientationDemo, rep: &OrientationTrajectory) -> (f64, f64, f64) {
-    let errs: Vec<f64> = demo
-        .q
-        .iter()
-        .zip(&rep.q)
-        .map(|(q, r)| (*q * r.conj()).log().norm())
-        .collect();
+    let errs: Vec<f64> = demo.q.iter().zip(&rep.q).map(|(q, r)| (*q * r.conj()).log().norm()).collect();
     let mean = errs.iter().sum::<f64>() / errs.len().max(1) as f64;
     let max = errs.iter().copied().fold(0.0, f64::max);
     (mean, max, *errs.last().unwrap_or(&0.0))
@@ -200,10 +190,7 @@ pub fn bench_one(
     cfg: &BenchConfig,
     now: &mut dyn FnMut() -> f64,
 ) -> Result<TrajectoryRun> {
-    let opts = OrientationOptions {
-        k: cfg.k,
-        ..cfg.cdsp.clone()
-    };
+    let opts = OrientationOptions { k: cfg.k, ..cfg.cdsp.clone() };
     let q_g = demo.goal();
     let t0 = now();
     let model = train(std::slice::from_ref(demo), &opts)?;
@@ -213,13 +200,7 @@ pub fn bench_one(
     let cdsp_rollout = model.rollout(&demo.q[0], &demo.omega[0], &q_g, &demo.times);
     let odmp_rollout = dmp.rollout(&demo.q[0], &demo.omega[0], &demo.times);
     let tol = 1e-3;
-    let run = model.run_to_convergence(
-        &demo.q[0],
-        &demo.omega[0],
-        &q_g,
-        10.0 * demo.duration(),
-        tol,
-    );
+    let run = model.run_to_convergence(&demo.q[0], &demo.omega[0], &q_g, 10.0 * demo.duration(), tol);
     let (c_mean, c_max, c_final) = log_errors(demo, &cdsp_rollout);
     let (o_mean, o_max, o_final) = log_errors(demo, &odmp_rollout);
     let (o_conv, o_dev) = odmp_converged(&dmp, demo, tol);
@@ -227,9 +208,7 @@ pub fn bench_one(
         mean_log_error_rad: c_mean,
         max_log_error_rad: c_max,
         final_error_rad: c_final,
-        max_norm_deviation: cdsp_rollout
-            .max_norm_deviation()
-            .max(run.max_norm_deviation),
+        max_norm_deviation: cdsp_rollout.max_norm_deviation().max(run.max_norm_deviation),
         converged: run.converged,
         train_seconds: t1 - t0,
         angular_jerk: angular_jerk(&cdsp_rollout),
@@ -243,32 +222,19 @@ pub fn bench_one(
         train_seconds: t2 - t1,
         angular_jerk: angular_jerk(&odmp_rollout),
     };
-    Ok(TrajectoryRun {
-        cdsp,
-        odmp,
-        cdsp_rollout,
-        odmp_rollout,
-        model,
-    })
+    Ok(TrajectoryRun { cdsp, odmp, cdsp_rollout, odmp_rollout, model })
 }
 
 fn summary(runs: &[&MethodRun]) -> MethodSummary {
     let n = runs.len().max(1) as f64;
     let mean = runs.iter().map(|r| r.mean_log_error_rad).sum::<f64>() / n;
-    let var = runs
-        .iter()
-        .map(|r| (r.mean_log_error_rad - mean).powi(2))
-        .sum::<f64>()
-        / (n - 1.0).max(1.0);
+    let var = runs.iter().map(|r| (r.mean_log_error_rad - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
     MethodSummary {
         mean_log_error_rad: mean,
         std_log_error_rad: var.sqrt(),
         max_log_error_rad: runs.iter().map(|r| r.max_log_error_rad).fold(0.0, f64::max),
         mean_final_error_rad: runs.iter().map(|r| r.final_error_rad).sum::<f64>() / n,
-        max_norm_deviation: runs
-            .iter()
-            .map(|r| r.max_norm_deviation)
-            .fold(0.0, f64::max),
+        max_norm_deviation: runs.iter().map(|r| r.max_norm_deviation).fold(0.0, f64::max),
         converged: runs.iter().filter(|r| r.converged).count(),
         mean_train_seconds: runs.iter().map(|r| r.train_seconds).sum::<f64>() / n,
         mean_angular_jerk: runs.iter().map(|r| r.angular_jerk).sum::<f64>() / n,
@@ -278,21 +244,9 @@ fn summary(runs: &[&MethodRun]) -> MethodSummary {
 /// The report over all trajectories.
 pub fn summarise(cfg: &BenchConfig, runs: &[TrajectoryRun]) -> BenchReport {
     let mut methods = BTreeMap::new();
-    methods.insert(
-        "cdsp".to_string(),
-        summary(&runs.iter().map(|r| &r.cdsp).collect::<Vec<_>>()),
-    );
-    methods.insert(
-        "odmp".to_string(),
-        summary(&runs.iter().map(|r| &r.odmp).collect::<Vec<_>>()),
-    );
-    BenchReport {
-        n: runs.len(),
-        k: cfg.k,
-        duration_s: cfg.duration_s,
-        samples: cfg.samples,
-        methods,
-    }
+    methods.insert("cdsp".to_string(), summary(&runs.iter().map(|r| &r.cdsp).collect::<Vec<_>>()));
+    methods.insert("odmp".to_string(), summary(&runs.iter().map(|r| &r.odmp).collect::<Vec<_>>()));
+    BenchReport { n: runs.len(), k: cfg.k, duration_s: cfg.duration_s, samples: cfg.samples, methods }
 }
 
 /// A Markdown summary of the report (the content of `DIR/orientation.md`).
@@ -301,18 +255,12 @@ pub fn markdown(report: &BenchReport, runs: &[TrajectoryRun], command: &str) -> 
     let o = &report.methods["odmp"];
     let certs_ok = runs.iter().filter(|r| r.model.certificate.ok).count();
     let starts: usize = runs.iter().map(|r| r.model.certificate.starts_total).sum();
-    let starts_conv: usize = runs
-        .iter()
-        .map(|r| r.model.certificate.starts_converged)
-        .sum();
+    let starts_conv: usize = runs.iter().map(|r| r.model.certificate.starts_converged).sum();
     let worst_lmi = runs
         .iter()
         .flat_map(|r| r.model.certificate.lmi_max_eig.iter().copied())
         .fold(f64::NEG_INFINITY, f64::max);
-    let max_start = runs
-        .iter()
-        .map(|r| r.model.certificate.max_start_angle_deg)
-        .fold(0.0, f64::max);
+    let max_start = runs.iter().map(|r| r.model.certificate.max_start_angle_deg).fold(0.0, f64::max);
     let mut s = String::new();
     s.push_str("# Synthetic orientation benchmark (paper Sect. 5.2)\n\n");
     s.push_str(&format!("Command: `{command}`\n\n"));
@@ -367,48 +315,28 @@ pub fn markdown(report: &BenchReport, runs: &[TrajectoryRun], command: &str) -> 
          {starts_conv}/{starts} random far starts converged (initial errors up to {max_start:.1}°, random initial ω).\n",
         runs.len()
     ));
-    let wins = runs
-        .iter()
-        .filter(|r| r.cdsp.mean_log_error_rad <= r.odmp.mean_log_error_rad)
-        .count();
-    s.push_str(&format!(
-        "CDSP's mean error is at most ODMP's on {wins}/{} trajectories.\n",
-        runs.len()
-    ));
+    let wins = runs.iter().filter(|r| r.cdsp.mean_log_error_rad <= r.odmp.mean_log_error_rad).count();
+    s.push_str(&format!("CDSP's mean error is at most ODMP's on {wins}/{} trajectories.\n", runs.len()));
     s.push_str("\nPlots of trajectory 0: `fig6_quaternion.svg`, `fig7_log_error.svg`, `fig8_angular_velocity.svg`, `fig8b_angular_acceleration.svg`.\n");
     s
 }
 
 fn plot_err(e: impl std::fmt::Display, path: &Path) -> LearnerError {
-    LearnerError::Io {
-        path: path.display().to_string(),
-        source: std::io::Error::other(e.to_string()),
-    }
+    LearnerError::Io { path: path.display().to_string(), source: std::io::Error::other(e.to_string()) }
 }
 
 type Series<'a> = (&'a str, Vec<(f64, f64)>, plotters::style::RGBColor, bool);
 
-fn line_plot(
-    path: &Path,
-    title: &str,
-    ylabel: &str,
-    panels: &[(String, Vec<Series<'_>>)],
-) -> Result<()> {
+fn line_plot(path: &Path, title: &str, ylabel: &str, panels: &[(String, Vec<Series<'_>>)]) -> Result<()> {
     use plotters::prelude::*;
     let h = 260 * panels.len() as u32;
     let root = SVGBackend::new(path, (900, h)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| plot_err(e, path))?;
-    let root = root
-        .titled(title, ("sans-serif", 20))
-        .map_err(|e| plot_err(e, path))?;
+    let root = root.titled(title, ("sans-serif", 20)).map_err(|e| plot_err(e, path))?;
     let areas = root.split_evenly((panels.len(), 1));
     for (area, (name, series)) in areas.iter().zip(panels) {
-        let (mut x0, mut x1, mut y0, mut y1) = (
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-        );
+        let (mut x0, mut x1, mut y0, mut y1) =
+            (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
         for (_, pts, _, _) in series {
             for &(x, y) in pts {
                 x0 = x0.min(x);
@@ -425,12 +353,7 @@ fn line_plot(
             .caption(name, ("sans-serif", 14))
             .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))
             .map_err(|e| plot_err(e, path))?;
-        chart
-            .configure_mesh()
-            .x_desc("t (s)")
-            .y_desc(ylabel)
-            .draw()
-            .map_err(|e| plot_err(e, path))?;
+        chart.configure_mesh().x_desc("t (s)").y_desc(ylabel).draw().map_err(|e| plot_err(e, path))?;
         for (label, pts, color, dashed) in series {
             let style = color.stroke_width(if *dashed { 1 } else { 2 });
             if *dashed {
@@ -467,10 +390,7 @@ pub fn write_plots(dir: &Path, demo: &OrientationDemo, run: &TrajectoryRun) -> R
     let red = RGBColor(210, 40, 40);
     let t = &demo.times;
     let comp = |qs: &[Quat], i: usize| -> Vec<(f64, f64)> {
-        t.iter()
-            .zip(qs)
-            .map(|(t, q)| (*t, q.to_array()[i]))
-            .collect()
+        t.iter().zip(qs).map(|(t, q)| (*t, q.to_array()[i])).collect()
     };
     let names = ["q_w", "q_x", "q_y", "q_z"];
     let panels: Vec<(String, Vec<Series<'_>>)> = (0..4)
@@ -503,10 +423,7 @@ pub fn write_plots(dir: &Path, demo: &OrientationDemo, run: &TrajectoryRun) -> R
         "rad",
         &[(
             "".into(),
-            vec![
-                ("CDSP", err(&run.cdsp_rollout), blue, false),
-                ("ODMP", err(&run.odmp_rollout), red, false),
-            ],
+            vec![("CDSP", err(&run.cdsp_rollout), blue, false), ("ODMP", err(&run.odmp_rollout), red, false)],
         )],
     )?;
     let wc = |ws: &[Vector3<f64>], i: usize| -> Vec<(f64, f64)> {
@@ -525,20 +442,10 @@ pub fn write_plots(dir: &Path, demo: &OrientationDemo, run: &TrajectoryRun) -> R
             )
         })
         .collect();
-    line_plot(
-        &dir.join("fig8_angular_velocity.svg"),
-        "Angular velocity (Fig. 8)",
-        "rad/s",
-        &panels,
-    )?;
+    line_plot(&dir.join("fig8_angular_velocity.svg"), "Angular velocity (Fig. 8)", "rad/s", &panels)?;
     let acc = |rep: &OrientationTrajectory| -> Vec<(f64, f64)> {
         (0..rep.omega.len().saturating_sub(1))
-            .map(|i| {
-                (
-                    t[i],
-                    ((rep.omega[i + 1] - rep.omega[i]) / (t[i + 1] - t[i])).norm(),
-                )
-            })
+            .map(|i| (t[i], ((rep.omega[i + 1] - rep.omega[i]) / (t[i + 1] - t[i])).norm()))
             .collect()
     };
     line_plot(
@@ -547,10 +454,7 @@ pub fn write_plots(dir: &Path, demo: &OrientationDemo, run: &TrajectoryRun) -> R
         "rad/s²",
         &[(
             "".into(),
-            vec![
-                ("CDSP", acc(&run.cdsp_rollout), blue, false),
-                ("ODMP", acc(&run.odmp_rollout), red, false),
-            ],
+            vec![("CDSP", acc(&run.cdsp_rollout), blue, false), ("ODMP", acc(&run.odmp_rollout), red, false)],
         )],
     )?;
     Ok(())

@@ -87,11 +87,7 @@ impl DemoSet {
     }
     /// Largest distance of any sample from the goal.
     pub fn radius(&self) -> f64 {
-        self.demos
-            .iter()
-            .flat_map(|d| d.x.iter())
-            .map(|x| dist(x, &self.goal))
-            .fold(0.0, f64::max)
+        self.demos.iter().flat_map(|d| d.x.iter()).map(|x| dist(x, &self.goal)).fold(0.0, f64::max)
     }
 }
 
@@ -218,11 +214,7 @@ pub fn preprocess(raw: Vec<RawDemo>) -> Result<DemoSet> {
     let goal: Vec<f64> = (0..d)
         .map(|c| demos.iter().map(|dm| dm.x[dm.len() - 1][c]).sum::<f64>() / demos.len() as f64)
         .collect();
-    let radius = demos
-        .iter()
-        .flat_map(|dm| dm.x.iter())
-        .map(|p| dist(p, &goal))
-        .fold(0.0, f64::max);
+    let radius = demos.iter().flat_map(|dm| dm.x.iter()).map(|p| dist(p, &goal)).fold(0.0, f64::max);
     for dm in demos.iter_mut() {
         let end = dm.x[dm.len() - 1].clone();
         let off = dist(&end, &goal);
@@ -244,8 +236,8 @@ pub fn preprocess(raw: Vec<RawDemo>) -> Result<DemoSet> {
 /// Read a CSV demonstration with columns `t,x,y[,z]` (a header line is optional).
 pub fn read_csv(path: &Path) -> Result<RawDemo> {
     let name = path.display().to_string();
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| LearnerError::Io { path: name.clone(), source: e })?;
+    let text =
+        std::fs::read_to_string(path).map_err(|e| LearnerError::Io { path: name.clone(), source: e })?;
     parse_csv(&name, &text)
 }
 

@@ -332,8 +332,11 @@ impl Gating {
         let x = &x[..d];
         let mut v = [0.0f64; 16];
         debug_assert!(d <= 16);
-        for ((lc, o), (mu, l)) in
-            self.log_c.iter().zip(&mut out[..self.k]).zip(self.mu.chunks_exact(d).zip(self.l.chunks_exact(d * d)))
+        for ((lc, o), (mu, l)) in self
+            .log_c
+            .iter()
+            .zip(&mut out[..self.k])
+            .zip(self.mu.chunks_exact(d).zip(self.l.chunks_exact(d * d)))
         {
             let mut s = 0.0;
             for i in 0..d {
@@ -454,8 +457,7 @@ fn check_data(data: &DMatrix<f64>, k: usize) -> Result<Vec<f64>> {
         var[c] = v;
     }
     // Distinct points bound K.
-    let mut rows: Vec<Vec<u64>> =
-        (0..n).map(|r| data.row(r).iter().map(|x| x.to_bits()).collect()).collect();
+    let mut rows: Vec<Vec<u64>> = (0..n).map(|r| data.row(r).iter().map(|x| x.to_bits()).collect()).collect();
     rows.sort();
     rows.dedup();
     if rows.len() < k {
@@ -489,18 +491,11 @@ pub fn fit_em(data: &DMatrix<f64>, opts: &EmOptions) -> Result<EmFit> {
 }
 
 /// k-means++ seeding on standardised data, a few Lloyd steps, then moment estimates.
-fn kmeans_pp_init(
-    data: &DMatrix<f64>,
-    k: usize,
-    var: &[f64],
-    reg: f64,
-    rng: &mut ChaCha8Rng,
-) -> Gmm {
+fn kmeans_pp_init(data: &DMatrix<f64>, k: usize, var: &[f64], reg: f64, rng: &mut ChaCha8Rng) -> Gmm {
     let (n, d) = data.shape();
     let inv_sd: Vec<f64> = var.iter().map(|v| 1.0 / v.sqrt()).collect();
-    let dist2 = |r: usize, c: &[f64]| -> f64 {
-        (0..d).map(|j| ((data[(r, j)] - c[j]) * inv_sd[j]).powi(2)).sum()
-    };
+    let dist2 =
+        |r: usize, c: &[f64]| -> f64 { (0..d).map(|j| ((data[(r, j)] - c[j]) * inv_sd[j]).powi(2)).sum() };
     let mut centers: Vec<Vec<f64>> = Vec::with_capacity(k);
     centers.push(data.row(rng.gen_range(0..n)).iter().copied().collect());
     let mut dmin: Vec<f64> = (0..n).map(|r| dist2(r, &centers[0])).collect();
@@ -608,7 +603,14 @@ fn em_from(data: &DMatrix<f64>, z: &[f64], g: Gmm, var: &[f64], opts: &EmOptions
     }
 }
 
-fn em_from_d<D: Dim>(dim: D, data: &DMatrix<f64>, z: &[f64], mut g: Gmm, var: &[f64], opts: &EmOptions) -> Result<EmFit> {
+fn em_from_d<D: Dim>(
+    dim: D,
+    data: &DMatrix<f64>,
+    z: &[f64],
+    mut g: Gmm,
+    var: &[f64],
+    opts: &EmOptions,
+) -> Result<EmFit> {
     let d = dim.get();
     let n = data.nrows();
     let k = g.k();
@@ -656,7 +658,10 @@ fn em_from_d<D: Dim>(dim: D, data: &DMatrix<f64>, z: &[f64], mut g: Gmm, var: &[
                         for c in 0..d {
                             buf[c] = zr[c] - mj[c];
                         }
-                        lp - 0.5 * (mahal_d(dim, &lf[j * d * d..(j + 1) * d * d], &mut buf) + logdet[j] + d as f64 * LN_2PI)
+                        lp - 0.5
+                            * (mahal_d(dim, &lf[j * d * d..(j + 1) * d * d], &mut buf)
+                                + logdet[j]
+                                + d as f64 * LN_2PI)
                     }
                     None => f64::NEG_INFINITY,
                 };
@@ -681,7 +686,8 @@ fn em_from_d<D: Dim>(dim: D, data: &DMatrix<f64>, z: &[f64], mut g: Gmm, var: &[
             let nk: f64 = resp.chunks_exact(k).map(|rr| rr[j]).fold(0.0, |a, b| a + b);
             if nk < 1e-8 {
                 // A dead component: re-seed it on the worst-explained sample, keeping EM going.
-                let row_max = |r: usize| resp[r * k..(r + 1) * k].iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                let row_max =
+                    |r: usize| resp[r * k..(r + 1) * k].iter().copied().fold(f64::NEG_INFINITY, f64::max);
                 let worst = (0..n)
                     .max_by(|&a, &b| row_max(b).partial_cmp(&row_max(a)).unwrap_or(std::cmp::Ordering::Equal))
                     .unwrap_or(0);

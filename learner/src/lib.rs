@@ -6,23 +6,23 @@ pub mod error;
 pub use error::{LearnerError, Result};
 
 // Shared core (position issue owns these files).
+pub mod bench_lasa;
+pub mod demo;
 mod dim;
 pub mod gmm;
-pub mod sdp;
-pub mod demo;
+pub mod lasa;
+pub mod metrics;
+pub mod plot;
 pub mod position;
 pub mod refine;
+pub mod sdp;
 pub mod warp;
-pub mod metrics;
-pub mod lasa;
-pub mod bench_lasa;
-pub mod plot;
 
 // Orientation (orientation issue owns these files).
-pub mod quat;
-pub mod orientation_demo;
-pub mod orientation;
-pub mod odmp;
-pub mod synthetic;
-pub mod pose;
 pub mod bench_orientation;
+pub mod odmp;
+pub mod orientation;
+pub mod orientation_demo;
+pub mod pose;
+pub mod quat;
+pub mod synthetic;

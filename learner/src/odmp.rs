@@ -52,13 +52,7 @@ pub struct OdmpParams {
 
 impl Default for OdmpParams {
     fn default() -> Self {
-        OdmpParams {
-            alpha_z: 48.0,
-            beta_z: 12.0,
-            alpha_x: 2.0,
-            n_kernels: 50,
-            ridge: 1e-10,
-        }
+        OdmpParams { alpha_z: 48.0, beta_z: 12.0, alpha_x: 2.0, n_kernels: 50, ridge: 1e-10 }
     }
 }
 
@@ -90,19 +84,11 @@ impl Odmp {
         let tau = demo.duration();
         let t0 = demo.times[0];
         let n = p.n_kernels;
-        let centers: Vec<f64> = (0..n)
-            .map(|i| (-p.alpha_x * i as f64 / (n - 1) as f64).exp())
-            .collect();
-        let mut widths: Vec<f64> = (0..n - 1)
-            .map(|i| 1.0 / (centers[i + 1] - centers[i]).powi(2))
-            .collect();
+        let centers: Vec<f64> = (0..n).map(|i| (-p.alpha_x * i as f64 / (n - 1) as f64).exp()).collect();
+        let mut widths: Vec<f64> = (0..n - 1).map(|i| 1.0 / (centers[i + 1] - centers[i]).powi(2)).collect();
         widths.push(widths[n - 2]);
         let q_g = demo.goal();
-        let xs: Vec<f64> = demo
-            .times
-            .iter()
-            .map(|t| (-p.alpha_x * (t - t0) / tau).exp())
-            .collect();
+        let xs: Vec<f64> = demo.times.iter().map(|t| (-p.alpha_x * (t - t0) / tau).exp()).collect();
         let targets: Vec<Vector3<f64>> = (0..demo.len())
             .map(|t| {
                 let e2 = 2.0 * quat::error(&q_g, &demo.q[t]);
@@ -120,14 +106,7 @@ impl Odmp {
                 num / den
             })
             .collect();
-        Ok(Odmp {
-            params: p.clone(),
-            tau,
-            q_g,
-            centers,
-            widths,
-            weights,
-        })
+        Ok(Odmp { params: p.clone(), tau, q_g, centers, widths, weights })
     }
 
     /// The forcing term at phase `x`.
@@ -147,21 +126,12 @@ impl Odmp {
 
     /// Reproduce from `q0`, `ω0`, reporting the state at `times` (integrated with Ude et al.'s
     /// explicit scheme at the spacing of `times`).
-    pub fn rollout(
-        &self,
-        q0: &Quat,
-        omega0: &Vector3<f64>,
-        times: &[f64],
-    ) -> OrientationTrajectory {
+    pub fn rollout(&self, q0: &Quat, omega0: &Vector3<f64>, times: &[f64]) -> OrientationTrajectory {
         let p = &self.params;
         let mut q = *q0;
         let mut eta = omega0 * self.tau;
         let mut x = 1.0f64;
-        let mut out = OrientationTrajectory {
-            times: times.to_vec(),
-            q: Vec::new(),
-            omega: Vec::new(),
-        };
+        let mut out = OrientationTrajectory { times: times.to_vec(), q: Vec::new(), omega: Vec::new() };
         for i in 0..times.len() {
             out.q.push(q);
             out.omega.push(eta / self.tau);

@@ -247,24 +247,17 @@ pub struct OrientationModel {
 pub fn train(demos: &[OrientationDemo], opts: &OrientationOptions) -> Result<OrientationModel> {
     let model = train_unchecked(demos, opts)?;
     if !model.certificate.ok {
-        return Err(LearnerError::Certificate {
-            what: model.certificate_summary(),
-        });
+        return Err(LearnerError::Certificate { what: model.certificate_summary() });
     }
     Ok(model)
 }
 
 /// As [`train`], but returns the model even when its certificate fails (for ablations and
 /// diagnostics: check `model.certificate.ok` before using it).
-pub fn train_unchecked(
-    demos: &[OrientationDemo],
-    opts: &OrientationOptions,
-) -> Result<OrientationModel> {
+pub fn train_unchecked(demos: &[OrientationDemo], opts: &OrientationOptions) -> Result<OrientationModel> {
     check_options(opts)?;
     if demos.is_empty() {
-        return Err(LearnerError::InvalidData {
-            what: "orientation training: no demonstrations".into(),
-        });
+        return Err(LearnerError::InvalidData { what: "orientation training: no demonstrations".into() });
     }
     for (i, d) in demos.iter().enumerate() {
         if d.len() < 3
@@ -273,15 +266,14 @@ pub fn train_unchecked(
             || d.times.len() != d.q.len()
         {
             return Err(LearnerError::InvalidData {
-                what: format!("orientation demo {i}: inconsistent lengths (use OrientationDemo::from_quaternions)"),
+                what: format!(
+                    "orientation demo {i}: inconsistent lengths (use OrientationDemo::from_quaternions)"
+                ),
             });
         }
     }
     let tau = demos.iter().map(|d| d.duration()).sum::<f64>() / demos.len() as f64;
-    let peak_speed = demos
-        .iter()
-        .flat_map(|d| d.omega.iter().map(|w| w.norm()))
-        .fold(0.0, f64::max);
+    let peak_speed = demos.iter().flat_map(|d| d.omega.iter().map(|w| w.norm())).fold(0.0, f64::max);
 
     // Scaled data rows [ω'; e; ω̇'] (ω' = τω, ω̇' = τ²ω̇).
     let n: usize = demos.iter().map(|d| d.len()).sum();
@@ -295,11 +287,7 @@ pub fn train_unchecked(
             let (e, wd) = if t + 1 < d.len() {
                 let dt = d.times[t + 1] - d.times[t];
                 let q_mid = quat::step(&d.q[t], &d.omega[t], 0.5 * dt);
-                let wd = if t > 0 {
-                    (d.omega_dot[t - 1] + d.omega_dot[t]) * 0.5
-                } else {
-                    d.omega_dot[t]
-                };
+                let wd = if t > 0 { (d.omega_dot[t - 1] + d.omega_dot[t]) * 0.5 } else { d.omega_dot[t] };
                 (quat::error(&g, &q_mid), wd)
             } else {
                 (quat::error(&g, &d.q[t]), d.omega_dot[t])
@@ -441,10 +429,7 @@ fn check_options(o: &OrientationOptions) -> Result<()> {
         ));
     }
     if !(o.epsilon > 0.0 && o.epsilon.is_finite()) {
-        return bad(format!(
-            "orientation: epsilon = {} must be positive",
-            o.epsilon
-        ));
+        return bad(format!("orientation: epsilon = {} must be positive", o.epsilon));
     }
     if !(o.prox >= 0.0) {
         return bad(format!("orientation: prox = {} must be >= 0", o.prox));
@@ -586,19 +571,8 @@ fn reproduction_residuals(
     let mut r = Vec::new();
     for d in demos {
         let idx: Vec<usize> = (0..d.len()).step_by(stride).collect();
-        let times: Vec<f64> = idx
-            .iter()
-            .map(|&i| (d.times[i] - d.times[0]) / tau)
-            .collect();
-        let qs = rollout_scaled(
-            gating,
-            a,
-            &d.q[0],
-            &(d.omega[0] * tau),
-            &d.goal(),
-            &times,
-            hmax,
-        );
+        let times: Vec<f64> = idx.iter().map(|&i| (d.times[i] - d.times[0]) / tau).collect();
+        let qs = rollout_scaled(gating, a, &d.q[0], &(d.omega[0] * tau), &d.goal(), &times, hmax);
         for (j, &i) in idx.iter().enumerate() {
             let e = (d.q[i] * qs[j].conj()).log();
             r.extend_from_slice(e.as_slice());
@@ -871,19 +845,17 @@ fn metric_step(
     let mut upper = SymExpr::from_sym(&m).negated();
     upper.add_identity(1e3);
     b.add_psd(upper);
-    b.add_nonneg(LinExpr {
-        constant: 1e4,
-        terms: vec![(p, -1.0)],
-    });
-    b.add_nonneg(LinExpr {
-        constant: 1.0,
-        terms: vec![(t, -1.0)],
-    });
+    b.add_nonneg(LinExpr { constant: 1e4, terms: vec![(p, -1.0)] });
+    b.add_nonneg(LinExpr { constant: 1.0, terms: vec![(t, -1.0)] });
     b.add_linear_cost(&LinExpr::var(t, -1.0));
     let sol = b.solve(settings)?;
     let t_val = sol.value(&LinExpr::var(t, 1.0));
     if t_val < 0.0 {
-        return Err(LearnerError::Solver { what: format!("orientation metric step: no metric keeps the current A_k feasible (margin {t_val:e})") });
+        return Err(LearnerError::Solver {
+            what: format!(
+                "orientation metric step: no metric keeps the current A_k feasible (margin {t_val:e})"
+            ),
+        });
     }
     Ok((sol.sym(&m), sol.value(&LinExpr::var(p, 1.0))))
 }
@@ -912,12 +884,9 @@ fn consistent_gmm(g: &Gmm, a_scaled: &[DMatrix<f64>], tau: f64) -> Result<Gmm> {
         // conditional covariance of ω̇ given z from EM, kept as the residual
         let s_yz = cov.slice((6, 0), (3, 6)).into_owned();
         let s_yy = cov.slice((6, 6), (3, 3)).into_owned();
-        let s_z_inv = s_z
-            .clone()
-            .try_inverse()
-            .ok_or_else(|| LearnerError::InvalidData {
-                what: format!("orientation GMM component {kk}: Σ_z is singular"),
-            })?;
+        let s_z_inv = s_z.clone().try_inverse().ok_or_else(|| LearnerError::InvalidData {
+            what: format!("orientation GMM component {kk}: Σ_z is singular"),
+        })?;
         let mut resid = &s_yy - &s_yz * &s_z_inv * s_yz.transpose();
         resid = (&resid + resid.transpose()) * 0.5;
         let floor = 1e-9 * (1.0 + s_yy.trace());
@@ -932,8 +901,7 @@ fn consistent_gmm(g: &Gmm, a_scaled: &[DMatrix<f64>], tau: f64) -> Result<Gmm> {
         let cross = ak * &s_z;
         c9.slice_mut((6, 0), (3, 6)).copy_from(&cross);
         c9.slice_mut((0, 6), (6, 3)).copy_from(&cross.transpose());
-        c9.slice_mut((6, 6), (3, 3))
-            .copy_from(&(&cross * ak.transpose() + resid));
+        c9.slice_mut((6, 6), (3, 3)).copy_from(&(&cross * ak.transpose() + resid));
         for i in 0..9 {
             m9[i] *= s[i];
             for j in 0..9 {
@@ -1017,10 +985,7 @@ impl OrientationModel {
         let k = self.k();
         let tau = self.time_scale;
         let zs = [tau * omega.x, tau * omega.y, tau * omega.z, e.x, e.y, e.z];
-        let gating = self
-            .gating
-            .as_ref()
-            .expect("gating built at construction / load");
+        let gating = self.gating.as_ref().expect("gating built at construction / load");
         let mut hv;
         let hw: &mut [f64] = if k <= 64 {
             &mut h[..k]
@@ -1050,8 +1015,7 @@ impl OrientationModel {
     /// The Lyapunov function `V = ωᵀM_oω − 2σωᵀe + p‖e‖²`.
     pub fn lyapunov(&self, omega: &Vector3<f64>, e: &Vector3<f64>) -> f64 {
         let w = DVector::from_column_slice(omega.as_slice());
-        (w.transpose() * &self.m_o * &w)[0] - 2.0 * self.sigma * omega.dot(e)
-            + self.p * e.norm_squared()
+        (w.transpose() * &self.m_o * &w)[0] - 2.0 * self.sigma * omega.dot(e) + self.p * e.norm_squared()
     }
 
     /// Largest stable step for the explicit midpoint integrator, from the linearisations.
@@ -1210,15 +1174,13 @@ impl OrientationModel {
             // largest γ with lyap + γ M ⪯ 0: λ_min(−M^{-1/2} lyap M^{-1/2})
             let g = min_eig(&(-(&m_inv_sqrt * &lyap * &m_inv_sqrt)));
             gamma_max = gamma_max.min(g);
-            c.a_q_sym_min_eig
-                .push(min_eig(&((&aq + aq.transpose()) * 0.5)));
+            c.a_q_sym_min_eig.push(min_eig(&((&aq + aq.transpose()) * 0.5)));
             c.a_q_det.push(aq.determinant());
         }
         c.gamma_o = 0.5 * gamma_max;
         for ak in &self.a {
             let aw = ak.slice((0, 0), (3, 3)).into_owned();
-            c.paper_lmi_max_eig
-                .push(max_eig(&(aw.transpose() * m + m * &aw + m * c.gamma_o)));
+            c.paper_lmi_max_eig.push(max_eig(&(aw.transpose() * m + m * &aw + m * c.gamma_o)));
         }
         let mut pos = DMatrix::zeros(6, 6);
         pos.slice_mut((0, 0), (3, 3)).copy_from(m);
@@ -1273,11 +1235,7 @@ impl OrientationModel {
     pub fn certificate_summary(&self) -> String {
         let c = &self.certificate;
         let mut fails = Vec::new();
-        let worst = c
-            .lmi_max_eig
-            .iter()
-            .copied()
-            .fold(f64::NEG_INFINITY, f64::max);
+        let worst = c.lmi_max_eig.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         if !(worst < 0.0) {
             fails.push(format!("coupled LMI λ_max = {worst:e} ≥ 0"));
         }
@@ -1291,10 +1249,7 @@ impl OrientationModel {
             fails.push("sym(A_q) not positive definite".into());
         }
         if c.starts_converged != c.starts_total {
-            fails.push(format!(
-                "{}/{} far starts converged",
-                c.starts_converged, c.starts_total
-            ));
+            fails.push(format!("{}/{} far starts converged", c.starts_converged, c.starts_total));
         }
         if !(c.max_norm_deviation < CERT_NORM_TOLERANCE) {
             fails.push(format!("norm drift {:e}", c.max_norm_deviation));
@@ -1311,25 +1266,18 @@ impl OrientationModel {
 
     /// Serialise to JSON.
     pub fn to_json(&self) -> Result<String> {
-        serde_json::to_string_pretty(self).map_err(|e| LearnerError::InvalidData {
-            what: format!("orientation model: {e}"),
-        })
+        serde_json::to_string_pretty(self)
+            .map_err(|e| LearnerError::InvalidData { what: format!("orientation model: {e}") })
     }
 
     /// Parse from JSON (format and version checked, gating rebuilt).
     pub fn from_json(s: &str, path: &str) -> Result<Self> {
-        let mut m: OrientationModel =
-            serde_json::from_str(s).map_err(|e| LearnerError::BadFile {
-                path: path.into(),
-                what: e.to_string(),
-            })?;
+        let mut m: OrientationModel = serde_json::from_str(s)
+            .map_err(|e| LearnerError::BadFile { path: path.into(), what: e.to_string() })?;
         if m.format != FORMAT || m.version != VERSION {
             return Err(LearnerError::BadFile {
                 path: path.into(),
-                what: format!(
-                    "format {} v{} is not {FORMAT} v{VERSION}",
-                    m.format, m.version
-                ),
+                what: format!("format {} v{} is not {FORMAT} v{VERSION}", m.format, m.version),
             });
         }
         m.rebuild()?;
@@ -1339,11 +1287,7 @@ impl OrientationModel {
 
 fn random_unit_vector(rng: &mut ChaCha8Rng) -> Vector3<f64> {
     loop {
-        let v = Vector3::new(
-            rng.gen_range(-1.0..1.0),
-            rng.gen_range(-1.0..1.0),
-            rng.gen_range(-1.0..1.0),
-        );
+        let v = Vector3::new(rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..1.0));
         let n = v.norm();
         if n > 1e-3 && n <= 1.0 {
             return v / n;
@@ -1384,9 +1328,6 @@ mod tests {
                 break;
             }
         }
-        assert!(
-            grew,
-            "expected the counterexample to move far from the goal"
-        );
+        assert!(grew, "expected the counterexample to move far from the goal");
     }
 }

@@ -77,15 +77,7 @@ impl OrientationDemo {
         let (times, q, warnings) = clean(name, times, qs)?;
         let omega = quat::angular_velocity(&times, &q);
         let omega_dot = acceleration(&times, &omega);
-        Ok((
-            OrientationDemo {
-                times,
-                q,
-                omega,
-                omega_dot,
-            },
-            warnings,
-        ))
+        Ok((OrientationDemo { times, q, omega, omega_dot }, warnings))
     }
 
     /// As [`from_quaternions`](Self::from_quaternions), but with measured angular velocities
@@ -104,22 +96,12 @@ impl OrientationDemo {
             )));
         }
         if let Some(i) = omega.iter().position(|w| !w.iter().all(|v| v.is_finite())) {
-            return Err(invalid(format!(
-                "demo '{name}' sample {i}: angular velocity is not finite"
-            )));
+            return Err(invalid(format!("demo '{name}' sample {i}: angular velocity is not finite")));
         }
         let (times, q, warnings) = clean(name, times, qs)?;
         let omega = omega.to_vec();
         let omega_dot = acceleration(&times, &omega);
-        Ok((
-            OrientationDemo {
-                times,
-                q,
-                omega,
-                omega_dot,
-            },
-            warnings,
-        ))
+        Ok((OrientationDemo { times, q, omega, omega_dot }, warnings))
     }
 
     /// Write as CSV `t,qw,qx,qy,qz,wx,wy,wz`.
@@ -130,18 +112,10 @@ impl OrientationDemo {
     /// Read a CSV `t,qw,qx,qy,qz[,wx,wy,wz]` (angular velocity columns optional) and validate.
     pub fn read_csv(path: &Path) -> Result<(Self, Vec<String>)> {
         let name = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| LearnerError::Io {
-            path: name.clone(),
-            source,
-        })?;
-        let mut lines = text
-            .lines()
-            .enumerate()
-            .filter(|(_, l)| !l.trim().is_empty());
-        let bad = |what: String| LearnerError::BadFile {
-            path: name.clone(),
-            what,
-        };
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| LearnerError::Io { path: name.clone(), source })?;
+        let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
+        let bad = |what: String| LearnerError::BadFile { path: name.clone(), what };
         let (_, header) = lines.next().ok_or_else(|| bad("empty file".into()))?;
         let cols: Vec<&str> = header.split(',').map(|s| s.trim()).collect();
         let with_omega = match cols.as_slice() {
@@ -159,12 +133,7 @@ impl OrientationDemo {
                 line.split(',').map(|s| s.trim().parse::<f64>()).collect();
             let vals = vals.map_err(|e| bad(format!("line {}: {e}", ln + 1)))?;
             if vals.len() != cols.len() {
-                return Err(bad(format!(
-                    "line {}: {} columns, expected {}",
-                    ln + 1,
-                    vals.len(),
-                    cols.len()
-                )));
+                return Err(bad(format!("line {}: {} columns, expected {}", ln + 1, vals.len(), cols.len())));
             }
             t.push(vals[0]);
             q.push(Quat::new(vals[1], vals[2], vals[3], vals[4]));
@@ -198,29 +167,19 @@ impl OrientationTrajectory {
     }
     /// Largest `|‖q‖ − 1|` along the trajectory.
     pub fn max_norm_deviation(&self) -> f64 {
-        self.q
-            .iter()
-            .map(|q| (q.norm() - 1.0).abs())
-            .fold(0.0, f64::max)
+        self.q.iter().map(|q| (q.norm() - 1.0).abs()).fold(0.0, f64::max)
     }
 }
 
 /// Write `t,qw,qx,qy,qz,wx,wy,wz` rows (full round-trip precision).
 pub fn write_csv(path: &Path, times: &[f64], q: &[Quat], omega: &[Vector3<f64>]) -> Result<()> {
-    let io = |source| LearnerError::Io {
-        path: path.display().to_string(),
-        source,
-    };
+    let io = |source| LearnerError::Io { path: path.display().to_string(), source };
     let mut f = std::io::BufWriter::new(std::fs::File::create(path).map_err(io)?);
     writeln!(f, "t,qw,qx,qy,qz,wx,wy,wz").map_err(io)?;
     for i in 0..q.len() {
         let (qi, wi) = (q[i], omega[i]);
-        writeln!(
-            f,
-            "{},{},{},{},{},{},{},{}",
-            times[i], qi.w, qi.x, qi.y, qi.z, wi.x, wi.y, wi.z
-        )
-        .map_err(io)?;
+        writeln!(f, "{},{},{},{},{},{},{},{}", times[i], qi.w, qi.x, qi.y, qi.z, wi.x, wi.y, wi.z)
+            .map_err(io)?;
     }
     f.flush().map_err(io)
 }
@@ -229,15 +188,16 @@ pub fn write_csv(path: &Path, times: &[f64], q: &[Quat], omega: &[Vector3<f64>])
 /// median filter (the end samples keep their unfiltered values).
 pub fn acceleration(times: &[f64], omega: &[Vector3<f64>]) -> Vec<Vector3<f64>> {
     let n = omega.len();
-    let raw: Vec<Vector3<f64>> = (0..n)
-        .map(|t| {
-            if t + 1 < n {
-                (omega[t + 1] - omega[t]) / (times[t + 1] - times[t])
-            } else {
-                Vector3::zeros()
-            }
-        })
-        .collect();
+    let raw: Vec<Vector3<f64>> =
+        (0..n)
+            .map(|t| {
+                if t + 1 < n {
+                    (omega[t + 1] - omega[t]) / (times[t + 1] - times[t])
+                } else {
+                    Vector3::zeros()
+                }
+            })
+            .collect();
     median3(&raw)
 }
 
@@ -263,23 +223,14 @@ fn invalid(what: String) -> LearnerError {
 fn clean(name: &str, times: &[f64], qs: &[Quat]) -> Result<(Vec<f64>, Vec<Quat>, Vec<String>)> {
     let mut warnings = Vec::new();
     if times.len() != qs.len() {
-        return Err(invalid(format!(
-            "demo '{name}': {} times for {} quaternions",
-            times.len(),
-            qs.len()
-        )));
+        return Err(invalid(format!("demo '{name}': {} times for {} quaternions", times.len(), qs.len())));
     }
     if qs.len() < 3 {
-        return Err(invalid(format!(
-            "demo '{name}': {} samples, need at least 3",
-            qs.len()
-        )));
+        return Err(invalid(format!("demo '{name}': {} samples, need at least 3", qs.len())));
     }
     for (i, t) in times.iter().enumerate() {
         if !t.is_finite() {
-            return Err(invalid(format!(
-                "demo '{name}' sample {i}: time is not finite"
-            )));
+            return Err(invalid(format!("demo '{name}' sample {i}: time is not finite")));
         }
         if i > 0 && *t <= times[i - 1] {
             return Err(invalid(format!(
@@ -293,9 +244,7 @@ fn clean(name: &str, times: &[f64], qs: &[Quat]) -> Result<(Vec<f64>, Vec<Quat>,
     let mut worst = 0.0f64;
     for (i, qi) in qs.iter().enumerate() {
         if !qi.is_finite() {
-            return Err(invalid(format!(
-                "demo '{name}' sample {i}: quaternion {qi:?} is not finite"
-            )));
+            return Err(invalid(format!("demo '{name}' sample {i}: quaternion {qi:?} is not finite")));
         }
         let dev = (qi.norm() - 1.0).abs();
         if dev > NORM_REFUSE {
@@ -341,10 +290,7 @@ fn clean(name: &str, times: &[f64], qs: &[Quat]) -> Result<(Vec<f64>, Vec<Quat>,
             break;
         }
     }
-    let max_motion = q
-        .iter()
-        .map(|qi| quat::angle_between(qi, &q[0]))
-        .fold(0.0, f64::max);
+    let max_motion = q.iter().map(|qi| quat::angle_between(qi, &q[0])).fold(0.0, f64::max);
     if max_motion < MIN_MOTION_RAD {
         return Err(invalid(format!(
             "demo '{name}': the orientation is constant (turns at most {max_motion:.1e} rad): nothing to learn"
@@ -372,10 +318,7 @@ mod tests {
 
     fn ramp(n: usize) -> (Vec<f64>, Vec<Quat>) {
         let t: Vec<f64> = (0..n).map(|i| i as f64 * 0.01).collect();
-        let q = t
-            .iter()
-            .map(|t| quat::exp(&Vector3::new(0.3 * t, -0.2 * t, 0.1)))
-            .collect();
+        let q = t.iter().map(|t| quat::exp(&Vector3::new(0.3 * t, -0.2 * t, 0.1))).collect();
         (t, q)
     }
 

@@ -32,7 +32,8 @@ pub fn streamlines_svg(
         return Err(LearnerError::InvalidSetting { what: "streamline plots need a 2-D model".into() });
     }
     let pts = set.demos.iter().flat_map(|d| d.x.iter()).chain(std::iter::once(&set.goal));
-    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    let (mut x0, mut x1, mut y0, mut y1) =
+        (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
     for p in pts {
         x0 = x0.min(p[0]);
         x1 = x1.max(p[0]);
@@ -58,7 +59,8 @@ pub fn streamlines_svg(
     let n = 18;
     for i in 0..n {
         for j in 0..n {
-            let s = [x0 + (x1 - x0) * (i as f64 + 0.5) / n as f64, y0 + (y1 - y0) * (j as f64 + 0.5) / n as f64];
+            let s =
+                [x0 + (x1 - x0) * (i as f64 + 0.5) / n as f64, y0 + (y1 - y0) * (j as f64 + 0.5) / n as f64];
             let r = rollout(&f, &s, &set.goal, dt, 400, 1e-3 * mx);
             // every 8th state keeps the SVG small; the lines stay smooth at plot resolution
             let line: Vec<(f64, f64)> = r

@@ -103,9 +103,7 @@ pub struct PoseFit {
 /// Train position and orientation dynamics from pose demonstrations (Algorithm 1).
 pub fn train(demos: &[PoseDemo], opts: &PoseOptions) -> Result<PoseFit> {
     if demos.is_empty() {
-        return Err(LearnerError::InvalidData {
-            what: "pose training: no demonstrations".into(),
-        });
+        return Err(LearnerError::InvalidData { what: "pose training: no demonstrations".into() });
     }
     let mut warnings = Vec::new();
     let mut raw = Vec::with_capacity(demos.len());
@@ -113,12 +111,7 @@ pub fn train(demos: &[PoseDemo], opts: &PoseOptions) -> Result<PoseFit> {
     for d in demos {
         if d.times.len() != d.poses.len() {
             return Err(LearnerError::InvalidData {
-                what: format!(
-                    "pose demo '{}': {} times for {} poses",
-                    d.name,
-                    d.times.len(),
-                    d.poses.len()
-                ),
+                what: format!("pose demo '{}': {} times for {} poses", d.name, d.times.len(), d.poses.len()),
             });
         }
         raw.push(RawDemo {
@@ -145,11 +138,7 @@ pub fn train(demos: &[PoseDemo], opts: &PoseOptions) -> Result<PoseFit> {
     warnings.extend(pos.warnings.iter().cloned());
     let ori = ori?;
     Ok(PoseFit {
-        model: PoseModel {
-            position: pos.model,
-            position_certificate: pos.certificate,
-            orientation: ori,
-        },
+        model: PoseModel { position: pos.model, position_certificate: pos.certificate, orientation: ori },
         warnings,
     })
 }
@@ -173,10 +162,7 @@ impl PoseModel {
     /// The goal pose of the training demonstrations.
     pub fn goal(&self) -> Pose {
         let g = &self.position.goal;
-        Pose {
-            position: [g[0], g[1], g[2]],
-            orientation: self.orientation.q_g,
-        }
+        Pose { position: [g[0], g[1], g[2]], orientation: self.orientation.q_g }
     }
 
     /// Both certificates hold.
@@ -195,12 +181,9 @@ impl PoseModel {
 
     /// sha256 (hex) over the canonical (compact JSON) serialisation of the model.
     pub fn content_hash(&self) -> String {
-        let bytes = serde_json::to_vec(&BodyRef {
-            format: FORMAT,
-            version: self.file_version(),
-            model: self,
-        })
-        .expect("model serialises");
+        let bytes =
+            serde_json::to_vec(&BodyRef { format: FORMAT, version: self.file_version(), model: self })
+                .expect("model serialises");
         hex::encode(Sha256::digest(&bytes))
     }
 
@@ -217,12 +200,8 @@ impl PoseModel {
 
     /// Parse a model file (format, version, content hash and certificates checked).
     pub fn from_json(name: &str, text: &str) -> Result<Self> {
-        let bf = |w: String| LearnerError::BadFile {
-            path: name.into(),
-            what: w,
-        };
-        let v: serde_json::Value =
-            serde_json::from_str(text).map_err(|e| bf(format!("not JSON: {e}")))?;
+        let bf = |w: String| LearnerError::BadFile { path: name.into(), what: w };
+        let v: serde_json::Value = serde_json::from_str(text).map_err(|e| bf(format!("not JSON: {e}")))?;
         if v.get("format").and_then(|f| f.as_str()) != Some(FORMAT) {
             return Err(bf(format!("not a {FORMAT} file")));
         }
@@ -232,8 +211,7 @@ impl PoseModel {
                 "version {ver} is not supported (this build reads versions 1 to {VERSION})"
             )));
         }
-        let f: FileRepr =
-            serde_json::from_value(v).map_err(|e| bf(format!("malformed pose model: {e}")))?;
+        let f: FileRepr = serde_json::from_value(v).map_err(|e| bf(format!("malformed pose model: {e}")))?;
         let mut model = f.model;
         if ver != model.file_version() as u64 {
             return Err(bf(format!(
@@ -251,27 +229,21 @@ impl PoseModel {
         model.position.rebuild().map_err(|e| bf(e.to_string()))?;
         model.orientation.rebuild().map_err(|e| bf(e.to_string()))?;
         if !model.certified() {
-            return Err(bf(
-                "a stored certificate is not ok; refusing to load an unverified model".into(),
-            ));
+            return Err(bf("a stored certificate is not ok; refusing to load an unverified model".into()));
         }
         Ok(model)
     }
 
     /// Write the model file.
     pub fn save(&self, path: &Path) -> Result<()> {
-        std::fs::write(path, self.to_json()).map_err(|e| LearnerError::Io {
-            path: path.display().to_string(),
-            source: e,
-        })
+        std::fs::write(path, self.to_json())
+            .map_err(|e| LearnerError::Io { path: path.display().to_string(), source: e })
     }
 
     /// Read and verify a model file.
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| LearnerError::Io {
-            path: path.display().to_string(),
-            source: e,
-        })?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| LearnerError::Io { path: path.display().to_string(), source: e })?;
         Self::from_json(&path.display().to_string(), &text)
     }
 
@@ -279,11 +251,7 @@ impl PoseModel {
     /// steps 9–13): the position system is translated to the goal and integrated with RK4, the
     /// orientation with the exact exponential map.
     pub fn rollout(&self, start: &Pose, goal: &Pose, dt: f64, duration: f64) -> Vec<PoseSample> {
-        let steps = if dt > 0.0 && duration > 0.0 {
-            (duration / dt).ceil() as usize
-        } else {
-            0
-        };
+        let steps = if dt > 0.0 && duration > 0.0 { (duration / dt).ceil() as usize } else { 0 };
         let times: Vec<f64> = (0..=steps).map(|i| i as f64 * dt).collect();
         let ori = self.orientation.rollout(
             &start.orientation,
@@ -291,9 +259,7 @@ impl PoseModel {
             &goal.orientation,
             &times,
         );
-        let shift: Vec<f64> = (0..3)
-            .map(|i| self.position.goal[i] - goal.position[i])
-            .collect();
+        let shift: Vec<f64> = (0..3).map(|i| self.position.goal[i] - goal.position[i]).collect();
         let f = |x: &[f64; 3]| -> [f64; 3] {
             let xm = [x[0] + shift[0], x[1] + shift[1], x[2] + shift[2]];
             let v = self.position.velocity(&xm);
@@ -311,9 +277,8 @@ impl PoseModel {
                 orientation: ori.q[i],
                 omega: [w.x, w.y, w.z],
             });
-            let add = |a: &[f64; 3], b: &[f64; 3], s: f64| {
-                [a[0] + s * b[0], a[1] + s * b[1], a[2] + s * b[2]]
-            };
+            let add =
+                |a: &[f64; 3], b: &[f64; 3], s: f64| [a[0] + s * b[0], a[1] + s * b[1], a[2] + s * b[2]];
             let k1 = v;
             let k2 = f(&add(&x, &k1, 0.5 * dt));
             let k3 = f(&add(&x, &k2, 0.5 * dt));
@@ -327,10 +292,7 @@ impl PoseModel {
 
     /// Rotation angle (rad) and distance (m) from a pose to the goal.
     pub fn distance(a: &Pose, b: &Pose) -> (f64, f64) {
-        let d = (0..3)
-            .map(|i| (a.position[i] - b.position[i]).powi(2))
-            .sum::<f64>()
-            .sqrt();
+        let d = (0..3).map(|i| (a.position[i] - b.position[i]).powi(2)).sum::<f64>().sqrt();
         (quat::angle_between(&a.orientation, &b.orientation), d)
     }
 }

@@ -56,8 +56,8 @@ use crate::dim::{Dim, Dynamic, Fixed};
 use crate::error::{LearnerError, Result};
 use crate::gmm::{fit_em, EmOptions, Gating, Gmm, Gmr};
 use crate::metrics;
-use crate::warp::Warp;
 use crate::sdp::{max_eig, min_eig, LinExpr, MatVar, SdpBuilder, SdpSettings, SymExpr};
+use crate::warp::Warp;
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
@@ -201,7 +201,9 @@ impl PositionModel {
         a: &[DMatrix<f64>],
     ) -> Result<Self> {
         let mut m = PositionModel {
-            b: a.iter().map(|ak| (-(ak * DVector::from_row_slice(&goal))).iter().copied().collect()).collect(),
+            b: a.iter()
+                .map(|ak| (-(ak * DVector::from_row_slice(&goal))).iter().copied().collect())
+                .collect(),
             goal,
             gamma,
             m_p: to_rows(m_p),
@@ -253,7 +255,9 @@ impl PositionModel {
         }
         if let Some(w) = &self.warp {
             w.validate().map_err(bad)?;
-            if w.d != d || w.centre.iter().zip(&self.goal).any(|(c, g)| (c - g).abs() > 1e-9 * (1.0 + g.abs())) {
+            if w.d != d
+                || w.centre.iter().zip(&self.goal).any(|(c, g)| (c - g).abs() > 1e-9 * (1.0 + g.abs()))
+            {
                 return Err(bad("the warp is not centred on the goal (it must fix x*)".into()));
             }
         }
@@ -428,11 +432,8 @@ fn far_directions(d: usize, n: usize) -> Vec<Vec<f64>> {
 pub fn certify(model: &PositionModel, radius: f64, duration: f64, n_far: usize) -> Certificate {
     let d = model.goal.len();
     let m = model.m_p();
-    let lmi: Vec<f64> = model
-        .a_mats()
-        .iter()
-        .map(|a| max_eig(&(a.transpose() * &m + &m * a + &m * model.gamma)))
-        .collect();
+    let lmi: Vec<f64> =
+        model.a_mats().iter().map(|a| max_eig(&(a.transpose() * &m + &m * a + &m * model.gamma))).collect();
     let mmin = min_eig(&m);
     let mut eq = model
         .a_mats()
@@ -608,9 +609,10 @@ impl Convex<'_> {
         let sol = b.solve(&SdpSettings::default())?;
         self.solves += 1;
         let mv = sol.sym(&m);
-        let inv = mv.clone().try_inverse().ok_or_else(|| LearnerError::Solver {
-            what: "learned M_p is singular".into(),
-        })?;
+        let inv = mv
+            .clone()
+            .try_inverse()
+            .ok_or_else(|| LearnerError::Solver { what: "learned M_p is singular".into() })?;
         let a = ys.iter().map(|y| &inv * sol.mat(y)).collect();
         Ok((mv, a))
     }
@@ -693,7 +695,13 @@ fn cx_cost_with(n: &Norm, model: &PositionModel) -> f64 {
 /// Certified gradient refinement ([`crate::refine`]) of the gating and `A_k` for the metric
 /// `m`; returns the refined joint GMM (x-marginal replaced, ẋ block kept) and `A_k`.
 #[allow(clippy::type_complexity)]
-fn gradient_refine(n: &Norm, gmm: &Gmm, opts: &TrainOptions, m: &DMatrix<f64>, a: &[DMatrix<f64>]) -> Option<(Gmm, Vec<DMatrix<f64>>, Option<Warp>)> {
+fn gradient_refine(
+    n: &Norm,
+    gmm: &Gmm,
+    opts: &TrainOptions,
+    m: &DMatrix<f64>,
+    a: &[DMatrix<f64>],
+) -> Option<(Gmm, Vec<DMatrix<f64>>, Option<Warp>)> {
     let d = n.d;
     let l = nalgebra::Cholesky::new(m.clone())?.l();
     let means: Vec<Vec<f64>> = gmm.means.iter().map(|mu| mu.rows(0, d).iter().copied().collect()).collect();
@@ -724,10 +732,15 @@ fn gradient_refine(n: &Norm, gmm: &Gmm, opts: &TrainOptions, m: &DMatrix<f64>, a
         }
         let range: Vec<(f64, f64)> = range.iter().map(|&(lo, hi)| (lo - 0.1, hi + 0.1)).collect();
         let per_axis = if d >= 3 { opts.warp_bumps.min(5) } else { opts.warp_bumps };
-        start.warp = Some(crate::warp::Warp::identity(d, vec![0.0; d], 1.0, opts.warp_layers, per_axis, &range));
+        start.warp =
+            Some(crate::warp::Warp::identity(d, vec![0.0; d], 1.0, opts.warp_layers, per_axis, &range));
     }
     let target = crate::refine::Target { demos, dt: dts };
-    let st = crate::refine::RefineSettings { margin: 0.5 * opts.eps, iterations: opts.gradient_iterations, ..Default::default() };
+    let st = crate::refine::RefineSettings {
+        margin: 0.5 * opts.eps,
+        iterations: opts.gradient_iterations,
+        ..Default::default()
+    };
     let r = crate::refine::refine(&start, &l, opts.gamma, &target, &st);
     if !(r.loss < r.initial_loss) {
         return None;
@@ -750,7 +763,13 @@ fn gradient_refine(n: &Norm, gmm: &Gmm, opts: &TrainOptions, m: &DMatrix<f64>, a
 }
 
 /// Gating on normalised coordinates (goal at the origin).
-fn norm_model(n: &Norm, gmm_norm: &Gmm, gamma: f64, m: &DMatrix<f64>, a: &[DMatrix<f64>]) -> Result<PositionModel> {
+fn norm_model(
+    n: &Norm,
+    gmm_norm: &Gmm,
+    gamma: f64,
+    m: &DMatrix<f64>,
+    a: &[DMatrix<f64>],
+) -> Result<PositionModel> {
     PositionModel::from_parts(vec![0.0; n.d], gamma, m, gmm_norm, a)
 }
 
@@ -770,7 +789,11 @@ fn trajectory_score(model: &PositionModel, n: &Norm, bound: f64) -> f64 {
             s += metrics::sea(&r.path, demo);
         } else {
             let rs = metrics::resample_arclength(&r.path, demo.len());
-            s += rs.iter().zip(demo).map(|(p, q)| p.iter().zip(q).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt()).sum::<f64>()
+            s += rs
+                .iter()
+                .zip(demo)
+                .map(|(p, q)| p.iter().zip(q).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt())
+                .sum::<f64>()
                 / demo.len() as f64;
         }
         if s / nd >= bound {
@@ -810,7 +833,13 @@ fn metric_candidates(m0: &DMatrix<f64>) -> Vec<DMatrix<f64>> {
 }
 
 /// Map a normalised model back to data units.
-fn denormalise(n: &Norm, gmm_norm: &Gmm, gamma: f64, m: &DMatrix<f64>, a: &[DMatrix<f64>]) -> Result<PositionModel> {
+fn denormalise(
+    n: &Norm,
+    gmm_norm: &Gmm,
+    gamma: f64,
+    m: &DMatrix<f64>,
+    a: &[DMatrix<f64>],
+) -> Result<PositionModel> {
     let d = n.d;
     let (r, t) = (n.radius, n.duration);
     let a_data: Vec<DMatrix<f64>> = a.iter().map(|ak| ak / t).collect();
@@ -827,8 +856,9 @@ fn denormalise(n: &Norm, gmm_norm: &Gmm, gamma: f64, m: &DMatrix<f64>, a: &[DMat
         // residual spread of ẋ around the local linear map, from the EM fit
         let syy_n = gmm_norm.covs[kk].slice((d, d), (d, d)).into_owned();
         let floor = (syy_n.trace() / d as f64).max(1e-6) * (r / t).powi(2) * 1e-2;
-        let syy = &sxdx * sx.clone().try_inverse().unwrap_or_else(|| DMatrix::identity(d, d)) * sxdx.transpose()
-            + DMatrix::identity(d, d) * floor;
+        let syy =
+            &sxdx * sx.clone().try_inverse().unwrap_or_else(|| DMatrix::identity(d, d)) * sxdx.transpose()
+                + DMatrix::identity(d, d) * floor;
         let mut mean = DVector::zeros(2 * d);
         mean.rows_mut(0, d).copy_from(&mx);
         mean.rows_mut(d, d).copy_from(&mxd);
@@ -848,7 +878,14 @@ fn em_on(n: &Norm, opts: &TrainOptions) -> Result<Gmm> {
     let d = n.d;
     let rows: Vec<f64> = n.x.iter().zip(&n.xd).flat_map(|(x, v)| x.iter().chain(v.iter()).copied()).collect();
     let data = DMatrix::from_row_slice(n.x.len(), 2 * d, &rows);
-    let em = EmOptions { k: opts.k, restarts: opts.em_restarts, max_iter: 150, tol: 1e-5, reg: opts.em_reg, seed: opts.seed };
+    let em = EmOptions {
+        k: opts.k,
+        restarts: opts.em_restarts,
+        max_iter: 150,
+        tol: 1e-5,
+        reg: opts.em_reg,
+        seed: opts.seed,
+    };
     fit_em(&data, &em).map(|f| f.gmm).map_err(|e| match e {
         LearnerError::InvalidData { what } => LearnerError::InvalidData {
             what: format!("{what} (K = {} on {} training samples)", opts.k, n.x.len()),
@@ -943,13 +980,16 @@ struct Staged {
 fn convex_stage(set: &DemoSet, opts: &TrainOptions, bound: f64) -> Result<Staged> {
     check_opts(opts)?;
     if set.dim() > 16 {
-        return Err(LearnerError::InvalidSetting { what: format!("dimension {} > 16 is not supported", set.dim()) });
+        return Err(LearnerError::InvalidSetting {
+            what: format!("dimension {} > 16 is not supported", set.dim()),
+        });
     }
     let n = normalise(set, opts.samples_per_demo)?;
     let gmm = em_on(&n, opts)?;
     let gating = gmm.gating(0..n.d)?;
     let h: Vec<Vec<f64>> = n.x.iter().map(|x| gating.weights(x)).collect();
-    let mut cx = Convex { n: &n, h, k: opts.k, gamma: opts.gamma, eps: opts.eps, ridge: 1e-6, solves: 0, a_ls: None };
+    let mut cx =
+        Convex { n: &n, h, k: opts.k, gamma: opts.gamma, eps: opts.eps, ridge: 1e-6, solves: 0, a_ls: None };
     let gmr = gmm.gmr(0..n.d, n.d..2 * n.d)?;
     // EM/GMR cost (affine maps b_k ≠ −A_k x*, so evaluate the GMR directly)
     let cost_em = {
@@ -987,7 +1027,20 @@ fn convex_stage(set: &DemoSet, opts: &TrainOptions, bound: f64) -> Result<Staged
         }
     }
     let solves = cx.solves;
-    Ok(Staged { k: opts.k, n, gmm, m: best_m, a: best_a, warp: None, cost: best_cost, score: best_score, chosen, cost_em, cost_sdp, solves })
+    Ok(Staged {
+        k: opts.k,
+        n,
+        gmm,
+        m: best_m,
+        a: best_a,
+        warp: None,
+        cost: best_cost,
+        score: best_score,
+        chosen,
+        cost_em,
+        cost_sdp,
+        solves,
+    })
 }
 
 /// Step 5: certified gradient refinement, kept only if the rollouts follow the demos better.
@@ -1134,7 +1187,12 @@ struct FileRepr {
 
 /// sha256 over the canonical serialisation of model + certificate.
 pub fn content_hash(model: &PositionModel, cert: &Certificate) -> String {
-    let body = Body { format: FORMAT.into(), version: file_version(model), model: model.clone(), certificate: cert.clone() };
+    let body = Body {
+        format: FORMAT.into(),
+        version: file_version(model),
+        model: model.clone(),
+        certificate: cert.clone(),
+    };
     let bytes = serde_json::to_vec(&body).expect("model serialises");
     hex::encode(Sha256::digest(&bytes))
 }
@@ -1172,7 +1230,10 @@ pub fn from_json(name: &str, text: &str) -> Result<(PositionModel, Certificate)>
     }
     let h = content_hash(&model, &f.certificate);
     if h != f.sha256 {
-        return Err(bf(format!("content hash mismatch (file says {}, content is {h}): edited or corrupt", f.sha256)));
+        return Err(bf(format!(
+            "content hash mismatch (file says {}, content is {h}): edited or corrupt",
+            f.sha256
+        )));
     }
     model.rebuild().map_err(|e| bf(e.to_string()))?;
     if !f.certificate.ok {

@@ -119,9 +119,7 @@ impl Quat {
     }
     /// Convert to nalgebra's unit quaternion (same rotation).
     pub fn to_nalgebra(&self) -> nalgebra::UnitQuaternion<f64> {
-        nalgebra::UnitQuaternion::new_normalize(nalgebra::Quaternion::new(
-            self.w, self.x, self.y, self.z,
-        ))
+        nalgebra::UnitQuaternion::new_normalize(nalgebra::Quaternion::new(self.w, self.x, self.y, self.z))
     }
     /// Convert from nalgebra's unit quaternion.
     pub fn from_nalgebra(q: &nalgebra::UnitQuaternion<f64>) -> Self {
@@ -155,11 +153,7 @@ impl std::ops::Neg for Quat {
 pub fn exp(v: &Vector3<f64>) -> Quat {
     let a = v.norm();
     // sin(a)/a by its series below 1e-4 (error < a^4/120 < 1e-18): avoids 0/0.
-    let sinc = if a < 1e-4 {
-        1.0 - a * a / 6.0
-    } else {
-        a.sin() / a
-    };
+    let sinc = if a < 1e-4 { 1.0 - a * a / 6.0 } else { a.sin() / a };
     Quat::from_parts(a.cos(), &(v * sinc))
 }
 
@@ -228,11 +222,7 @@ pub fn error_rate(e: &Vector3<f64>, omega: &Vector3<f64>) -> Vector3<f64> {
     let par = n * n.dot(omega);
     let perp = omega - par;
     // θ/2 = h; α = h cot h, series near 0 avoids cancellation.
-    let alpha = if h < 1e-4 {
-        1.0 - h * h / 3.0
-    } else {
-        h / h.tan()
-    };
+    let alpha = if h < 1e-4 { 1.0 - h * h / 3.0 } else { h / h.tan() };
     -0.5 * (par + perp * alpha + e.cross(omega))
 }
 
@@ -267,11 +257,7 @@ mod tests {
         let q0 = exp(&Vector3::new(0.15, 0.0, 0.0));
         let mut q = q0;
         for _ in 0..1000 {
-            q = step(
-                &q,
-                &Vector3::new(0.0, 0.0, 1.0),
-                std::f64::consts::FRAC_PI_2 / 1000.0,
-            );
+            q = step(&q, &Vector3::new(0.0, 0.0, 1.0), std::f64::consts::FRAC_PI_2 / 1000.0);
         }
         let expect = exp(&Vector3::new(0.0, 0.0, std::f64::consts::FRAC_PI_4)) * q0;
         assert!((q.dot(&expect) - 1.0).abs() < 1e-13);

@@ -90,7 +90,14 @@ pub struct RefineSettings {
 
 impl Default for RefineSettings {
     fn default() -> Self {
-        RefineSettings { iterations: 300, step: 0.02, velocity_weight: 0.01, tail: 0.5, margin: 5e-5, warp_ridge: 1e-5 }
+        RefineSettings {
+            iterations: 300,
+            step: 0.02,
+            velocity_weight: 0.01,
+            tail: 0.5,
+            margin: 5e-5,
+            warp_ridge: 1e-5,
+        }
     }
 }
 
@@ -126,7 +133,14 @@ struct Eval {
 
 impl Eval {
     fn new(k: usize, d: usize) -> Self {
-        Eval { u: vec![0.0; k * d], w: vec![0.0; k * d], pu: vec![0.0; k * d], h: vec![0.0; k], y: vec![0.0; k * d], f: vec![0.0; d] }
+        Eval {
+            u: vec![0.0; k * d],
+            w: vec![0.0; k * d],
+            pu: vec![0.0; k * d],
+            h: vec![0.0; k],
+            y: vec![0.0; k * d],
+            f: vec![0.0; d],
+        }
     }
 }
 
@@ -172,7 +186,12 @@ impl Field {
     }
 
     /// From gating means / covariances / priors and `A_k` matrices.
-    pub fn from_gating(priors: &[f64], means: &[Vec<f64>], covs: &[DMatrix<f64>], a: &[DMatrix<f64>]) -> Option<Self> {
+    pub fn from_gating(
+        priors: &[f64],
+        means: &[Vec<f64>],
+        covs: &[DMatrix<f64>],
+        a: &[DMatrix<f64>],
+    ) -> Option<Self> {
         let k = priors.len();
         let d = means.first()?.len();
         let mut f = Field::new(k, d, 0.0);
@@ -181,7 +200,8 @@ impl Field {
             let prec = cov.clone().try_inverse()?;
             // R_k = upper Cholesky factor of P_k − ρI: P = RᵀR.
             let base = &prec - DMatrix::identity(d, d) * PRECISION_FLOOR;
-            let ch = nalgebra::Cholesky::new(base.clone()).or_else(|| nalgebra::Cholesky::new(prec.clone()))?;
+            let ch =
+                nalgebra::Cholesky::new(base.clone()).or_else(|| nalgebra::Cholesky::new(prec.clone()))?;
             let lo = ch.l();
             let logdet_cov = -2.0 * (0..d).map(|i| prec_chol_diag(&prec, i)).sum::<f64>();
             f.c[kk] = priors[kk].ln() - 0.5 * logdet_cov;
@@ -280,7 +300,11 @@ impl Field {
         let x = &x[..d];
         let mut smax = f64::NEG_INFINITY;
         let per_k = self.mu.chunks_exact(d).zip(self.r.chunks_exact(d * d)).zip(self.c.iter());
-        let out = e.u.chunks_exact_mut(d).zip(e.w.chunks_exact_mut(d)).zip(e.pu.chunks_exact_mut(d)).zip(e.h.iter_mut());
+        let out =
+            e.u.chunks_exact_mut(d)
+                .zip(e.w.chunks_exact_mut(d))
+                .zip(e.pu.chunks_exact_mut(d))
+                .zip(e.h.iter_mut());
         for (((mu, r), ck), (((u, w), pu), hk)) in per_k.zip(out) {
             for i in 0..d {
                 u[i] = x[i] - mu[i];
@@ -382,7 +406,14 @@ impl Field {
 
     /// Loss, and its gradient into `g` when `want_grad`. With a warp the rollout runs in
     /// `z = φ(x)`: targets are the warped demo points, and gradients flow into φ through them.
-    fn loss_grad(&self, t: &Target, s: &RefineSettings, g: &mut [f64], want_grad: bool, wk: &mut Work) -> f64 {
+    fn loss_grad(
+        &self,
+        t: &Target,
+        s: &RefineSettings,
+        g: &mut [f64],
+        want_grad: bool,
+        wk: &mut Work,
+    ) -> f64 {
         match self.d {
             2 => self.loss_grad_d(Fixed::<2>, t, s, g, want_grad, wk),
             3 => self.loss_grad_d(Fixed::<3>, t, s, g, want_grad, wk),
@@ -390,7 +421,15 @@ impl Field {
         }
     }
 
-    fn loss_grad_d<D: Dim>(&self, dim: D, t: &Target, s: &RefineSettings, g: &mut [f64], want_grad: bool, wk: &mut Work) -> f64 {
+    fn loss_grad_d<D: Dim>(
+        &self,
+        dim: D,
+        t: &Target,
+        s: &RefineSettings,
+        g: &mut [f64],
+        want_grad: bool,
+        wk: &mut Work,
+    ) -> f64 {
         let d = dim.get();
         g.iter_mut().for_each(|v| *v = 0.0);
         let nf = self.n_field_params();
@@ -416,7 +455,10 @@ impl Field {
             for (tt, p) in demo.iter().enumerate() {
                 tz.extend_from_slice(p);
                 if let Some(w) = &self.warp {
-                    w.forward_norm_taped(&mut tz[tt * d..(tt + 1) * d], &mut tape[tt * tape_len..(tt + 1) * tape_len]);
+                    w.forward_norm_taped(
+                        &mut tz[tt * d..(tt + 1) * d],
+                        &mut tape[tt * tape_len..(tt + 1) * tape_len],
+                    );
                 }
             }
             gz.clear();
@@ -502,7 +544,11 @@ impl Field {
             }
             if let Some(w) = &self.warp {
                 for tt in 0..n {
-                    w.vjp_weights_taped(&tape[tt * tape_len..(tt + 1) * tape_len], &mut gz[tt * d..(tt + 1) * d], &mut g[nf..]);
+                    w.vjp_weights_taped(
+                        &tape[tt * tape_len..(tt + 1) * tape_len],
+                        &mut gz[tt * d..(tt + 1) * d],
+                        &mut g[nf..],
+                    );
                 }
             }
         }
@@ -660,7 +706,11 @@ mod tests {
             tm[i] -= h;
             fm.set_from(&tm);
             let num = (fp.loss(&t, &s) - fm.loss(&t, &s)) / (2.0 * h);
-            assert!((num - g[i]).abs() <= 1e-6 * (1.0 + num.abs()), "param {i}: analytic {} vs numeric {num}", g[i]);
+            assert!(
+                (num - g[i]).abs() <= 1e-6 * (1.0 + num.abs()),
+                "param {i}: analytic {} vs numeric {num}",
+                g[i]
+            );
         }
     }
 

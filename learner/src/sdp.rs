@@ -70,9 +70,7 @@
 
 use crate::error::{LearnerError, Result};
 use clarabel::algebra::CscMatrix;
-use clarabel::solver::{
-    DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
-};
+use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
 use nalgebra::DMatrix;
 
 // BLAS/LAPACK: clarabel (feature `sdp-openblas`) names blas_src/lapack_src itself; the
@@ -425,8 +423,7 @@ impl SdpBuilder {
         let n = self.n;
         let mut g = vec![0.0; n * n];
         for r in 0..self.gram_n {
-            g[r * n..r * n + self.gram_n]
-                .copy_from_slice(&self.gram[r * self.gram_n..(r + 1) * self.gram_n]);
+            g[r * n..r * n + self.gram_n].copy_from_slice(&self.gram[r * self.gram_n..(r + 1) * self.gram_n]);
         }
         self.gram = g;
         self.gram_n = n;
@@ -501,9 +498,7 @@ impl SdpBuilder {
     pub fn solve(&self, settings: &SdpSettings) -> Result<SdpSolution> {
         let n = self.n;
         if n == 0 {
-            return Err(LearnerError::InvalidSetting {
-                what: "SDP has no variables".into(),
-            });
+            return Err(LearnerError::InvalidSetting { what: "SDP has no variables".into() });
         }
         let mut me = self.clone();
         me.grow_gram();
@@ -686,7 +681,7 @@ mod tests {
         assert_eq!(a.free_vars().len(), 4);
         let blk = a.sub(0, 1, 2, 2);
         assert_eq!(blk.var(1, 0), None); // entry (1,1) of a is fixed
-        // a01 + a10 = 2, minimise ‖free vars‖²
+                                         // a01 + a10 = 2, minimise ‖free vars‖²
         let mut e = a.entry(0, 1);
         e.add_scaled(&a.entry(1, 0), 1.0);
         e.constant = -2.0;

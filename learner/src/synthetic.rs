@@ -44,12 +44,7 @@ pub struct SyntheticConfig {
 
 impl Default for SyntheticConfig {
     fn default() -> Self {
-        SyntheticConfig {
-            n: 200,
-            duration_s: 1.0,
-            samples: 1001,
-            seed: 5,
-        }
+        SyntheticConfig { n: 200, duration_s: 1.0, samples: 1001, seed: 5 }
     }
 }
 
@@ -74,21 +69,16 @@ fn random_unit(rng: &mut ChaCha8Rng) -> Quat {
 }
 
 /// One minimum-jerk trajectory from `q0` to `qg` (goal taken on `q0`'s hemisphere).
-pub fn min_jerk_trajectory(
-    q0: &Quat,
-    qg: &Quat,
-    duration_s: f64,
-    samples: usize,
-) -> Result<OrientationDemo> {
+pub fn min_jerk_trajectory(q0: &Quat, qg: &Quat, duration_s: f64, samples: usize) -> Result<OrientationDemo> {
     if samples < 3 || !(duration_s > 0.0) {
         return Err(LearnerError::InvalidSetting {
-            what: format!("synthetic trajectory: need samples >= 3 and duration > 0 (got {samples}, {duration_s})"),
+            what: format!(
+                "synthetic trajectory: need samples >= 3 and duration > 0 (got {samples}, {duration_s})"
+            ),
         });
     }
     let qg = if q0.dot(qg) < 0.0 { -*qg } else { *qg };
-    let times: Vec<f64> = (0..samples)
-        .map(|i| duration_s * i as f64 / (samples - 1) as f64)
-        .collect();
+    let times: Vec<f64> = (0..samples).map(|i| duration_s * i as f64 / (samples - 1) as f64).collect();
     let qs: Vec<Quat> = (0..samples)
         .map(|i| {
             let s = min_jerk(i as f64 / (samples - 1) as f64);
@@ -99,9 +89,7 @@ pub fn min_jerk_trajectory(
                 c[j] = a[j] + (b[j] - a[j]) * s;
             }
             // on one hemisphere the chord never passes through 0
-            Quat::from_array(c)
-                .normalized()
-                .expect("chord between same-hemisphere unit quaternions")
+            Quat::from_array(c).normalized().expect("chord between same-hemisphere unit quaternions")
         })
         .collect();
     let (demo, _) = OrientationDemo::from_quaternions("synthetic", &times, &qs)?;
@@ -111,9 +99,7 @@ pub fn min_jerk_trajectory(
 /// The whole data set, seeded and reproducible.
 pub fn generate(cfg: &SyntheticConfig) -> Result<Vec<OrientationDemo>> {
     if cfg.n == 0 {
-        return Err(LearnerError::InvalidSetting {
-            what: "synthetic data set: n must be at least 1".into(),
-        });
+        return Err(LearnerError::InvalidSetting { what: "synthetic data set: n must be at least 1".into() });
     }
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut out = Vec::with_capacity(cfg.n);
@@ -136,11 +122,7 @@ mod tests {
 
     #[test]
     fn trajectories_are_unit_and_end_at_goal_at_rest() {
-        let set = generate(&SyntheticConfig {
-            n: 20,
-            ..Default::default()
-        })
-        .unwrap();
+        let set = generate(&SyntheticConfig { n: 20, ..Default::default() }).unwrap();
         for d in &set {
             assert!(d.q.iter().all(|q| (q.norm() - 1.0).abs() < 1e-15));
             assert!(d.q[0].dot(&d.goal()) >= 0.0);

@@ -190,7 +190,11 @@ impl<const N0: usize, const N1: usize> FastLayer<N0, N1> {
     /// The prepared `l` in arrays, if it has this shape on uniform grids.
     fn from_layer(l: &Layer, d: usize) -> Option<Self> {
         let two_axes = l.axes.len() == 2;
-        if l.axes.len() != d - 1 || l.axes[0].len() != N0 || (two_axes && l.axes[1].len() != N1) || (!two_axes && N1 != 1) {
+        if l.axes.len() != d - 1
+            || l.axes[0].len() != N0
+            || (two_axes && l.axes[1].len() != N1)
+            || (!two_axes && N1 != 1)
+        {
             return None;
         }
         let mut coord = [0usize; 2];
@@ -231,7 +235,8 @@ impl<const N0: usize, const N1: usize> FastLayer<N0, N1> {
             gauss_axis(u1, &self.c1, self.inv_s2[1], Some(self.gamma[1]), &mut fac[self.coord[1]][..N1]);
         }
         let e0: [f64; N0] = fac[self.coord[0]][..N0].try_into().expect("N0 ≤ 8");
-        let e1: [f64; N1] = if self.two_axes { fac[self.coord[1]][..N1].try_into().expect("N1 ≤ 8") } else { [1.0; N1] };
+        let e1: [f64; N1] =
+            if self.two_axes { fac[self.coord[1]][..N1].try_into().expect("N1 ≤ 8") } else { [1.0; N1] };
         let mut er0 = [0.0f64; N0];
         for a in 0..N0 {
             er0[a] = -e0[a] * (u0 - self.c0[a]) * self.inv_s2[0];
@@ -333,7 +338,14 @@ impl Layer {
     /// layer of the warp was just evaluated, in order, with the same `fac`) the axes marked in
     /// [`Layer::reuse`] are taken from it instead of recomputed: the same values, bit for bit.
     #[inline]
-    fn eval(&self, x: &[f64], grad: Option<&mut [f64]>, dpsi: Option<&mut [f64]>, fac: &mut AxisFactors, in_order: bool) -> f64 {
+    fn eval(
+        &self,
+        x: &[f64],
+        grad: Option<&mut [f64]>,
+        dpsi: Option<&mut [f64]>,
+        fac: &mut AxisFactors,
+        in_order: bool,
+    ) -> f64 {
         let n0 = self.axes.first().map_or(1, |a| a.len());
         let n1 = self.axes.get(1).map_or(1, |a| a.len());
         // The trainer's grids (8 bumps for d = 2, 5 × 5 for d = 3) get loops of constant length.
@@ -381,7 +393,8 @@ impl Layer {
                 gauss_axis(u[q], &ax[..n], inv_s2[q], self.gamma_of(q, inv_s2[q]), &mut fac[coord[q]][..n]);
             }
         }
-        let e: [&[f64; MAX_PER_AXIS]; 2] = [&fac[coord[0]], if self.axes.len() > 1 { &fac[coord[1]] } else { &ONES }];
+        let e: [&[f64; MAX_PER_AXIS]; 2] =
+            [&fac[coord[0]], if self.axes.len() > 1 { &fac[coord[1]] } else { &ONES }];
         let computed;
         let eg: &[[f64; MAX_PER_AXIS]; 2] = match &self.goal {
             Some(g) => g,
@@ -450,7 +463,14 @@ impl Warp {
     /// the smallest and `axis_sigma` has one width per axis. Since an axis's grid and width then
     /// depend only on its coordinate, an in-order pass computes each coordinate's factors once
     /// per change of that coordinate (see [`Layer::reuse`]), not once per layer that reads it.
-    pub fn identity(d: usize, centre: Vec<f64>, scale: f64, layers: usize, per_axis: usize, range: &[(f64, f64)]) -> Self {
+    pub fn identity(
+        d: usize,
+        centre: Vec<f64>,
+        scale: f64,
+        layers: usize,
+        per_axis: usize,
+        range: &[(f64, f64)],
+    ) -> Self {
         let mut out = Vec::with_capacity(layers);
         let per_axis = per_axis.clamp(1, MAX_PER_AXIS);
         for l in 0..layers {
@@ -468,8 +488,19 @@ impl Warp {
             let n = axes.iter().map(|a| a.len()).product();
             let spacing = widths.iter().copied().fold(f64::INFINITY, f64::min);
             let sigma = if spacing.is_finite() { spacing } else { 1.0 };
-            let axis_sigma = if widths.iter().all(|w| w.to_bits() == sigma.to_bits()) { Vec::new() } else { widths };
-            out.push(Layer { j, axes, sigma, axis_sigma, w: vec![0.0; n], t_goal: None, goal: None, gamma: Vec::new(), reuse: [false; 2] });
+            let axis_sigma =
+                if widths.iter().all(|w| w.to_bits() == sigma.to_bits()) { Vec::new() } else { widths };
+            out.push(Layer {
+                j,
+                axes,
+                sigma,
+                axis_sigma,
+                w: vec![0.0; n],
+                t_goal: None,
+                goal: None,
+                gamma: Vec::new(),
+                reuse: [false; 2],
+            });
         }
         let mut w = Warp { d, centre, scale, layers: out, fast: FastCache::default() };
         w.prepare();
@@ -512,12 +543,18 @@ impl Warp {
         let d = self.d;
         let all = |ls: &[Layer]| ls.len() <= FAST_MAX_LAYERS && !ls.is_empty();
         self.fast = FastCache(match d {
-            2 if all(&self.layers) => {
-                self.layers.iter().map(|l| FastLayer::from_layer(l, d)).collect::<Option<Vec<_>>>().map(FastWarp::G8x1)
-            }
-            3 if all(&self.layers) => {
-                self.layers.iter().map(|l| FastLayer::from_layer(l, d)).collect::<Option<Vec<_>>>().map(FastWarp::G5x5)
-            }
+            2 if all(&self.layers) => self
+                .layers
+                .iter()
+                .map(|l| FastLayer::from_layer(l, d))
+                .collect::<Option<Vec<_>>>()
+                .map(FastWarp::G8x1),
+            3 if all(&self.layers) => self
+                .layers
+                .iter()
+                .map(|l| FastLayer::from_layer(l, d))
+                .collect::<Option<Vec<_>>>()
+                .map(FastWarp::G5x5),
             _ => None,
         });
     }
@@ -575,14 +612,22 @@ impl Warp {
     /// Check shapes and finiteness; `what` names the problem.
     pub fn validate(&self) -> std::result::Result<(), String> {
         if !(2..=3).contains(&self.d) || self.centre.len() != self.d {
-            return Err(format!("warp: dimension {} (2 or 3 supported) with a centre of length {}", self.d, self.centre.len()));
+            return Err(format!(
+                "warp: dimension {} (2 or 3 supported) with a centre of length {}",
+                self.d,
+                self.centre.len()
+            ));
         }
         if !(self.scale > 0.0 && self.scale.is_finite()) {
             return Err(format!("warp: scale {} must be > 0", self.scale));
         }
         for (i, l) in self.layers.iter().enumerate() {
             let n: usize = l.axes.iter().map(|a| a.len()).product();
-            if l.j >= self.d || l.axes.len() != self.d - 1 || l.axes.iter().any(|a| a.is_empty() || a.len() > MAX_PER_AXIS) || n != l.w.len() {
+            if l.j >= self.d
+                || l.axes.len() != self.d - 1
+                || l.axes.iter().any(|a| a.is_empty() || a.len() > MAX_PER_AXIS)
+                || n != l.w.len()
+            {
                 return Err(format!(
                     "warp layer {i}: coordinate {}, {} axes of sizes {:?} (1..={MAX_PER_AXIS} each) for {} weights",
                     l.j,
@@ -592,9 +637,16 @@ impl Warp {
                 ));
             }
             if !l.axis_sigma.is_empty() && l.axis_sigma.len() != l.axes.len() {
-                return Err(format!("warp layer {i}: {} bump widths for {} axes", l.axis_sigma.len(), l.axes.len()));
+                return Err(format!(
+                    "warp layer {i}: {} bump widths for {} axes",
+                    l.axis_sigma.len(),
+                    l.axes.len()
+                ));
             }
-            if !(l.sigma > 0.0) || l.axis_sigma.iter().any(|&s| !(s > 0.0)) || l.w.iter().chain(l.axes.iter().flatten()).chain(&l.axis_sigma).any(|v| !v.is_finite()) {
+            if !(l.sigma > 0.0)
+                || l.axis_sigma.iter().any(|&s| !(s > 0.0))
+                || l.w.iter().chain(l.axes.iter().flatten()).chain(&l.axis_sigma).any(|v| !v.is_finite())
+            {
                 return Err(format!("warp layer {i}: non-finite or non-positive parameters"));
             }
         }
@@ -785,7 +837,11 @@ mod tests {
                 let (mut a, mut b) = (vec![0.0; d], vec![0.0; d]);
                 w.pull_back(&x, &mut a, field);
                 w.pull_back_general(&x, &mut b, field);
-                assert_eq!(a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), b.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), "d = {d}, x = {x:?}");
+                assert_eq!(
+                    a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                    b.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                    "d = {d}, x = {x:?}"
+                );
                 // An in-order pass (reusing factors) against each layer on its own.
                 let mut y = x.clone();
                 w.forward_norm(&mut y);
@@ -813,7 +869,11 @@ mod tests {
             for (a, &ca) in c.iter().enumerate() {
                 let direct = (-0.5 * (u - ca) * (u - ca) * inv_s2).exp();
                 // Relative to the bump height 1 (what the weights multiply): a few ulps.
-                assert!((e[a] - direct).abs() <= 1e-13 * direct + 1e-16, "u {u}, centre {a}: {} vs {direct}", e[a]);
+                assert!(
+                    (e[a] - direct).abs() <= 1e-13 * direct + 1e-16,
+                    "u {u}, centre {a}: {} vs {direct}",
+                    e[a]
+                );
             }
         }
     }
@@ -869,7 +929,11 @@ mod tests {
         let mut tape = vec![0.0; w.tape_len()];
         let mut y = x.to_vec();
         w.forward_norm_taped(&mut y, &mut tape);
-        assert_eq!(y, { let mut f = x.to_vec(); w.forward_norm(&mut f); f });
+        assert_eq!(y, {
+            let mut f = x.to_vec();
+            w.forward_norm(&mut f);
+            f
+        });
         w.vjp_weights_taped(&tape, &mut gz, &mut gw);
         let base = w.weights();
         for i in 0..base.len() {

@@ -7,10 +7,7 @@ use nalgebra::Vector3;
 
 fn clean() -> (Vec<f64>, Vec<Quat>) {
     let t: Vec<f64> = (0..60).map(|i| i as f64 * 0.01).collect();
-    let q = t
-        .iter()
-        .map(|t| quat::exp(&Vector3::new(0.4 * t, 0.1 * t, -0.3 * t)))
-        .collect();
+    let q = t.iter().map(|t| quat::exp(&Vector3::new(0.4 * t, 0.1 * t, -0.3 * t))).collect();
     (t, q)
 }
 
@@ -38,18 +35,12 @@ fn far_from_unit_is_refused_and_near_unit_is_normalised_with_a_warning() {
     let (t, mut q) = clean();
     q[3] = q[3].scale(1.5);
     let what = err_text(OrientationDemo::from_quaternions("d", &t, &q));
-    assert!(
-        what.contains("sample 3") && what.contains("far from 1"),
-        "{what}"
-    );
+    assert!(what.contains("sample 3") && what.contains("far from 1"), "{what}");
     let (t, mut q) = clean();
     q[3] = q[3].scale(1.001);
     q[9] = q[9].scale(0.999);
     let (d, w) = OrientationDemo::from_quaternions("d", &t, &q).unwrap();
-    assert!(
-        w.iter().any(|w| w.contains("2 quaternions were not unit")),
-        "{w:?}"
-    );
+    assert!(w.iter().any(|w| w.contains("2 quaternions were not unit")), "{w:?}");
     assert!(d.q.iter().all(|q| (q.norm() - 1.0).abs() < 1e-15));
 }
 
@@ -80,13 +71,7 @@ fn constant_trajectories_and_goal_equal_to_start_are_refused() {
     // leaves and comes back
     let q: Vec<Quat> = t
         .iter()
-        .map(|t| {
-            quat::exp(&Vector3::new(
-                0.0,
-                0.0,
-                0.5 * (std::f64::consts::PI * t / 1.9).sin(),
-            ))
-        })
+        .map(|t| quat::exp(&Vector3::new(0.0, 0.0, 0.5 * (std::f64::consts::PI * t / 1.9).sin())))
         .collect();
     let what = err_text(OrientationDemo::from_quaternions("loop", &t, &q));
     assert!(what.contains("goal equals the start"), "{what}");
@@ -95,18 +80,15 @@ fn constant_trajectories_and_goal_equal_to_start_are_refused() {
 #[test]
 fn structural_problems_are_refused() {
     let (t, q) = clean();
-    assert!(
-        err_text(OrientationDemo::from_quaternions("d", &t[..10], &q)).contains("10 times for 60")
-    );
-    assert!(
-        err_text(OrientationDemo::from_quaternions("d", &t[..2], &q[..2])).contains("at least 3")
-    );
+    assert!(err_text(OrientationDemo::from_quaternions("d", &t[..10], &q)).contains("10 times for 60"));
+    assert!(err_text(OrientationDemo::from_quaternions("d", &t[..2], &q[..2])).contains("at least 3"));
     let mut t2 = t.clone();
     t2[8] = t2[7];
     assert!(err_text(OrientationDemo::from_quaternions("d", &t2, &q)).contains("does not increase"));
     let w = vec![Vector3::new(f64::NAN, 0.0, 0.0); q.len()];
-    assert!(err_text(OrientationDemo::from_measured("d", &t, &q, &w))
-        .contains("angular velocity is not finite"));
+    assert!(
+        err_text(OrientationDemo::from_measured("d", &t, &q, &w)).contains("angular velocity is not finite")
+    );
 }
 
 #[test]
@@ -114,10 +96,7 @@ fn bad_csv_files_name_the_file_and_line() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("x.csv");
     std::fs::write(&p, "t,qx,qy\n0,1,2\n").unwrap();
-    assert!(matches!(
-        OrientationDemo::read_csv(&p),
-        Err(LearnerError::BadFile { .. })
-    ));
+    assert!(matches!(OrientationDemo::read_csv(&p), Err(LearnerError::BadFile { .. })));
     std::fs::write(&p, "t,qw,qx,qy,qz\n0,1,0,0,0\n0.1,1,0,zero,0\n").unwrap();
     match OrientationDemo::read_csv(&p) {
         Err(LearnerError::BadFile { what, path }) => {

@@ -10,11 +10,7 @@ use learner::LearnerError;
 use nalgebra::Vector3;
 
 fn demos(n: usize) -> Vec<learner::orientation_demo::OrientationDemo> {
-    generate(&SyntheticConfig {
-        n,
-        ..SyntheticConfig::default()
-    })
-    .unwrap()
+    generate(&SyntheticConfig { n, ..SyntheticConfig::default() }).unwrap()
 }
 
 #[test]
@@ -30,17 +26,10 @@ fn cdsp_learns_certifies_and_reproduces_on_the_sphere() {
     assert!(c.a_q_sym_min_eig.iter().all(|&v| v > 0.0));
     assert!(c.a_q_det.iter().all(|&v| v.abs() > 0.0));
     assert_eq!(c.starts_converged, c.starts_total);
-    assert!(
-        c.max_start_angle_deg > 170.0,
-        "far starts must include errors near 180°"
-    );
+    assert!(c.max_start_angle_deg > 170.0, "far starts must include errors near 180°");
 
     let rep = model.rollout(&d.q[0], &d.omega[0], &d.goal(), &d.times);
-    assert!(
-        rep.max_norm_deviation() < 1e-12,
-        "{:e}",
-        rep.max_norm_deviation()
-    );
+    assert!(rep.max_norm_deviation() < 1e-12, "{:e}", rep.max_norm_deviation());
     let (mean, _max, fin) = log_errors(d, &rep);
     assert!(mean < 3e-3, "mean log error {mean:e}");
     assert!(fin < 1e-2, "final error {fin:e}");
@@ -56,11 +45,7 @@ fn cdsp_learns_certifies_and_reproduces_on_the_sphere() {
     let q_g2 = quat::exp(&Vector3::new(0.3, -0.2, 0.5)) * d.goal();
     let run = model.run_to_convergence(&d.q[0], &Vector3::zeros(), &q_g2, 30.0, 1e-3);
     assert!(run.converged, "final angle {}", run.final_angle);
-    assert!(
-        run.max_v_increase <= 1e-9,
-        "V increased by {:e}",
-        run.max_v_increase
-    );
+    assert!(run.max_v_increase <= 1e-9, "V increased by {:e}", run.max_v_increase);
 
     // save / load
     let json = model.to_json().unwrap();
@@ -68,10 +53,7 @@ fn cdsp_learns_certifies_and_reproduces_on_the_sphere() {
     let (w, e) = (Vector3::new(0.1, -0.3, 0.2), Vector3::new(0.4, 0.1, -0.2));
     assert_eq!(model.omega_dot(&w, &e), back.omega_dot(&w, &e));
     let bad = json.replace("\"version\": 1", "\"version\": 99");
-    assert!(matches!(
-        OrientationModel::from_json(&bad, "mem"),
-        Err(LearnerError::BadFile { .. })
-    ));
+    assert!(matches!(OrientationModel::from_json(&bad, "mem"), Err(LearnerError::BadFile { .. })));
 
     // the certificate notices a model that pushes away from the goal
     let mut broken = back.clone();
@@ -89,10 +71,7 @@ fn cdsp_learns_certifies_and_reproduces_on_the_sphere() {
 #[test]
 fn trained_models_are_deterministic() {
     let d = &demos(1)[0];
-    let opts = OrientationOptions {
-        refine_iterations: 1,
-        ..OrientationOptions::default()
-    };
+    let opts = OrientationOptions { refine_iterations: 1, ..OrientationOptions::default() };
     let a = train(std::slice::from_ref(d), &opts).unwrap();
     let b = train(std::slice::from_ref(d), &opts).unwrap();
     assert_eq!(a.to_json().unwrap(), b.to_json().unwrap());
@@ -101,54 +80,25 @@ fn trained_models_are_deterministic() {
 #[test]
 fn bad_settings_are_refused() {
     let d = &demos(1)[0];
-    let too_many = OrientationOptions {
-        k: 400,
-        ..OrientationOptions::default()
-    };
+    let too_many = OrientationOptions { k: 400, ..OrientationOptions::default() };
     match train(std::slice::from_ref(d), &too_many) {
         Err(LearnerError::InvalidData { what }) => {
             assert!(what.contains("orientation GMM"), "{what}")
         }
         other => panic!("expected InvalidData, got {:?}", other.map(|_| ())),
     }
-    let kappa = OrientationOptions {
-        kappa: 0.9,
-        ..OrientationOptions::default()
-    };
-    assert!(matches!(
-        train(std::slice::from_ref(d), &kappa),
-        Err(LearnerError::InvalidSetting { .. })
-    ));
-    assert!(matches!(
-        train(&[], &OrientationOptions::default()),
-        Err(LearnerError::InvalidData { .. })
-    ));
-    assert!(Odmp::train(
-        d,
-        &OdmpParams {
-            n_kernels: 1,
-            ..OdmpParams::default()
-        }
-    )
-    .is_err());
+    let kappa = OrientationOptions { kappa: 0.9, ..OrientationOptions::default() };
+    assert!(matches!(train(std::slice::from_ref(d), &kappa), Err(LearnerError::InvalidSetting { .. })));
+    assert!(matches!(train(&[], &OrientationOptions::default()), Err(LearnerError::InvalidData { .. })));
+    assert!(Odmp::train(d, &OdmpParams { n_kernels: 1, ..OdmpParams::default() }).is_err());
 }
 
 #[test]
 fn synthetic_data_set_is_seeded_and_exports_csv() {
-    let cfg = SyntheticConfig {
-        n: 3,
-        ..SyntheticConfig::default()
-    };
+    let cfg = SyntheticConfig { n: 3, ..SyntheticConfig::default() };
     let a = generate(&cfg).unwrap();
     assert_eq!(a, generate(&cfg).unwrap());
-    assert_ne!(
-        a,
-        generate(&SyntheticConfig {
-            seed: 99,
-            ..cfg.clone()
-        })
-        .unwrap()
-    );
+    assert_ne!(a, generate(&SyntheticConfig { seed: 99, ..cfg.clone() }).unwrap());
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("traj_0.csv");
     a[0].write_csv(&p).unwrap();

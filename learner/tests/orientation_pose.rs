@@ -17,44 +17,19 @@ fn demo(name: &str, p0: [f64; 3], q0: Quat, goal: &Pose) -> PoseDemo {
             let position = [0, 1, 2].map(|i| p0[i] + (goal.position[i] - p0[i]) * s);
             // rotate along the geodesic from q0 to the goal
             let orientation = quat::exp(&(e * s)) * q0;
-            Pose {
-                position,
-                orientation,
-            }
+            Pose { position, orientation }
         })
         .collect();
-    PoseDemo {
-        name: name.into(),
-        times,
-        poses,
-    }
+    PoseDemo { name: name.into(), times, poses }
 }
 
 #[test]
 fn pose_model_trains_saves_and_rolls_out() {
-    let goal = Pose {
-        position: [0.6, 0.0, 0.2],
-        orientation: quat::exp(&Vector3::new(0.0, 0.7, 0.0)),
-    };
+    let goal = Pose { position: [0.6, 0.0, 0.2], orientation: quat::exp(&Vector3::new(0.0, 0.7, 0.0)) };
     let demos = vec![
-        demo(
-            "a",
-            [0.9, 0.3, 0.5],
-            quat::exp(&Vector3::new(0.4, 0.2, 0.1)),
-            &goal,
-        ),
-        demo(
-            "b",
-            [0.8, -0.3, 0.4],
-            quat::exp(&Vector3::new(-0.3, 0.5, 0.2)),
-            &goal,
-        ),
-        demo(
-            "c",
-            [0.4, 0.25, 0.6],
-            quat::exp(&Vector3::new(0.1, 0.1, -0.4)),
-            &goal,
-        ),
+        demo("a", [0.9, 0.3, 0.5], quat::exp(&Vector3::new(0.4, 0.2, 0.1)), &goal),
+        demo("b", [0.8, -0.3, 0.4], quat::exp(&Vector3::new(-0.3, 0.5, 0.2)), &goal),
+        demo("c", [0.4, 0.25, 0.6], quat::exp(&Vector3::new(0.1, 0.1, -0.4)), &goal),
     ];
     let mut opts = PoseOptions::default();
     opts.position.k = 3;
@@ -70,51 +45,30 @@ fn pose_model_trains_saves_and_rolls_out() {
     assert_eq!(back.content_hash(), fit.model.content_hash());
 
     // a start outside the demos, a goal moved away from the training goal
-    let start = Pose {
-        position: [1.1, -0.5, 0.1],
-        orientation: quat::exp(&Vector3::new(1.2, -0.4, 0.3)),
-    };
+    let start = Pose { position: [1.1, -0.5, 0.1], orientation: quat::exp(&Vector3::new(1.2, -0.4, 0.3)) };
     let new_goal = Pose {
         position: [0.5, 0.1, 0.3],
         orientation: quat::exp(&Vector3::new(0.1, 0.0, 0.2)) * goal.orientation,
     };
     let path = back.rollout(&start, &new_goal, 0.01, 30.0);
     let last = path.last().unwrap();
-    let (ang, dist) = PoseModel::distance(
-        &Pose {
-            position: last.position,
-            orientation: last.orientation,
-        },
-        &new_goal,
-    );
+    let (ang, dist) =
+        PoseModel::distance(&Pose { position: last.position, orientation: last.orientation }, &new_goal);
     assert!(dist < 5e-3, "position error {dist}");
     assert!(ang < 5e-3, "orientation error {ang}");
-    assert!(path
-        .iter()
-        .all(|s| (s.orientation.norm() - 1.0).abs() < 1e-12));
+    assert!(path.iter().all(|s| (s.orientation.norm() - 1.0).abs() < 1e-12));
 
     // tampering is detected
     let text = std::fs::read_to_string(dir.path().join("pose.json")).unwrap();
     let tampered = text.replacen("\"kappa\": 0.7", "\"kappa\": 0.71", 1);
     assert_ne!(tampered, text);
-    assert!(matches!(
-        PoseModel::from_json("t", &tampered),
-        Err(LearnerError::BadFile { .. })
-    ));
+    assert!(matches!(PoseModel::from_json("t", &tampered), Err(LearnerError::BadFile { .. })));
 }
 
 #[test]
 fn pose_demo_with_mismatched_lengths_is_refused() {
-    let goal = Pose {
-        position: [0.6, 0.0, 0.2],
-        orientation: Quat::identity(),
-    };
-    let mut d = demo(
-        "bad",
-        [0.9, 0.3, 0.5],
-        quat::exp(&Vector3::new(0.4, 0.2, 0.1)),
-        &goal,
-    );
+    let goal = Pose { position: [0.6, 0.0, 0.2], orientation: Quat::identity() };
+    let mut d = demo("bad", [0.9, 0.3, 0.5], quat::exp(&Vector3::new(0.4, 0.2, 0.1)), &goal);
     d.times.pop();
     match train(&[d], &PoseOptions::default()) {
         Err(LearnerError::InvalidData { what }) => assert!(what.contains("'bad'"), "{what}"),

@@ -7,9 +7,7 @@ use proptest::prelude::*;
 
 fn unit_quat() -> impl Strategy<Value = Quat> {
     (-1.0f64..1.0, -1.0f64..1.0, -1.0f64..1.0, -1.0f64..1.0)
-        .prop_filter("not too small", |(w, x, y, z)| {
-            w * w + x * x + y * y + z * z > 1e-2
-        })
+        .prop_filter("not too small", |(w, x, y, z)| w * w + x * x + y * y + z * z > 1e-2)
         .prop_map(|(w, x, y, z)| Quat::new(w, x, y, z).normalized().unwrap())
 }
 

@@ -63,7 +63,8 @@ fn training_is_deterministic() {
 fn warp_lifts_the_constant_metric_limit_on_double_bended_line() {
     let dir = lasa::ensure_lasa(&lasa::data_dir()).expect("LASA data");
     let set = preprocess(lasa::load_shape(&dir, "DoubleBendedLine").unwrap().demos).unwrap();
-    let plain = position::train(&set, &TrainOptions { k: 8, warp_layers: 0, ..TrainOptions::default() }).unwrap();
+    let plain =
+        position::train(&set, &TrainOptions { k: 8, warp_layers: 0, ..TrainOptions::default() }).unwrap();
     let warped = position::train(&set, &TrainOptions { k: 8, ..TrainOptions::default() }).unwrap();
     assert!(plain.model.warp.is_none());
     assert!(warped.model.warp.is_some(), "the warp was not kept");

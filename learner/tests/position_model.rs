@@ -63,7 +63,9 @@ fn non_monotone_distance_motion_is_reproduced_with_a_certificate() {
     // the area enclosed by the demo with the goal is ~1; the error area must be a small part
     assert!(sea < 0.1, "SEA {sea}");
     // Eq. 23 refinement never makes the cost worse than the joint SDP
-    let paper = position::train(&set, &TrainOptions { refine: Refine::Paper, k: 6, ..TrainOptions::default() }).unwrap();
+    let paper =
+        position::train(&set, &TrainOptions { refine: Refine::Paper, k: 6, ..TrainOptions::default() })
+            .unwrap();
     assert!(paper.cost_final <= paper.cost_sdp * (1.0 + 1e-9));
 }
 
@@ -95,7 +97,9 @@ fn three_dimensional_model_trains_and_certifies() {
     for x in [[0.3, 0.2, 0.1], [-1.0, 2.0, 0.5], [5.0, -4.0, 3.0]] {
         assert_eq!(m2.velocity(&x), model.velocity(&x));
     }
-    let e = position::from_json("m2.json", &text.replacen("\"version\": 3", "\"version\": 2", 1)).unwrap_err().to_string();
+    let e = position::from_json("m2.json", &text.replacen("\"version\": 3", "\"version\": 2", 1))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("m2.json") && e.contains("per-axis warp widths"), "{e}");
 }
 
@@ -122,7 +126,9 @@ fn model_file_round_trip_and_tamper_detection() {
     let tampered = text.replacen("\"gamma\": ", "\"gamma\": 1", 1);
     let e = position::from_json("t.json", &tampered).unwrap_err().to_string();
     assert!(e.contains("hash mismatch"), "{e}");
-    let e = position::from_json("v.json", &text.replacen("\"version\": ", "\"version\": 7", 1)).unwrap_err().to_string();
+    let e = position::from_json("v.json", &text.replacen("\"version\": ", "\"version\": 7", 1))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("is not supported"), "{e}");
     let e = position::from_json("x.json", "{}").unwrap_err().to_string();
     assert!(e.contains("x.json"), "{e}");
@@ -159,6 +165,8 @@ fn bad_input_gives_clear_errors() {
     let e = preprocess(mix).unwrap_err().to_string();
     assert!(e.contains("three-d, sample 0") && e.contains("dimension 3"), "{e}");
     // bad settings
-    let e = position::train(&s2, &TrainOptions { gamma: -1.0, ..TrainOptions::default() }).unwrap_err().to_string();
+    let e = position::train(&s2, &TrainOptions { gamma: -1.0, ..TrainOptions::default() })
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("gamma"), "{e}");
 }

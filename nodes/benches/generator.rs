@@ -11,7 +11,12 @@ use nodes::runtime::NodeHost;
 
 fn bench(c: &mut Criterion) {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = SessionConfig { tasks: vec!["wire-insertion".into()], demos_per_task: 3, trials: 1, ..SessionConfig::default() };
+    let cfg = SessionConfig {
+        tasks: vec!["wire-insertion".into()],
+        demos_per_task: 3,
+        trials: 1,
+        ..SessionConfig::default()
+    };
     nodes::lab::inproc::run(cfg, 1, 200_000, Some(dir.path().into())).unwrap();
     let model = learner::pose::PoseModel::load(&dir.path().join("models/wire-insertion.json")).unwrap();
     let goal = model.goal();

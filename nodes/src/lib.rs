@@ -5,7 +5,7 @@
 //! Only this crate (and the tools that launch nodes) links the LCM C library; `learner` and
 //! `robot` stay pure.
 
+pub mod lab;
 pub mod lcm;
 pub mod runtime;
-pub mod lab;
 pub mod shell;

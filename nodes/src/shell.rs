@@ -11,7 +11,9 @@
 
 use crate::lcm::Lcm;
 use crate::runtime::live::{run_live_host, LiveOptions};
-use crate::runtime::lockstep::{ack_url_for, run_follower_host, run_master_host, AckPath, FollowerHooks, MasterOptions};
+use crate::runtime::lockstep::{
+    ack_url_for, run_follower_host, run_master_host, AckPath, FollowerHooks, MasterOptions,
+};
 use crate::runtime::{Node, NodeHost, NodeStats};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -55,7 +57,17 @@ pub struct ShellOptions {
 
 impl Default for ShellOptions {
     fn default() -> Self {
-        Self { url: String::new(), seed: 1, mode: Mode::Live, heartbeat_us: 1_000_000, record_inputs: None, record_outputs: None, ack_timeout: Duration::from_secs(120), ack_url: None, status_file: None }
+        Self {
+            url: String::new(),
+            seed: 1,
+            mode: Mode::Live,
+            heartbeat_us: 1_000_000,
+            record_inputs: None,
+            record_outputs: None,
+            ack_timeout: Duration::from_secs(120),
+            ack_url: None,
+            status_file: None,
+        }
     }
 }
 
@@ -87,7 +99,11 @@ fn install_signal_handlers() -> Arc<AtomicBool> {
 /// Runs `node` as `opts` says until the session ends, the node stops, or a signal arrives.
 pub fn run<N: Node>(node: N, opts: &ShellOptions) -> Result<NodeStats, String> {
     let stop = install_signal_handlers();
-    let url = if opts.url.is_empty() { std::env::var("LCM_DEFAULT_URL").unwrap_or_default() } else { opts.url.clone() };
+    let url = if opts.url.is_empty() {
+        std::env::var("LCM_DEFAULT_URL").unwrap_or_default()
+    } else {
+        opts.url.clone()
+    };
     let lcm = Arc::new(Lcm::new(&url).map_err(|e| e.to_string())?);
     let name = node.name().to_owned();
     let host = NodeHost::new(node, opts.seed).with_heartbeat(opts.heartbeat_us);
@@ -99,12 +115,20 @@ pub fn run<N: Node>(node: N, opts: &ShellOptions) -> Result<NodeStats, String> {
         };
         match ack_url {
             None => Ok(AckPath::Shared),
-            Some(u) => Ok(AckPath::Separate(Arc::new(Lcm::new(&u).map_err(|e| format!("ack URL {u}: {e}"))?))),
+            Some(u) => {
+                Ok(AckPath::Separate(Arc::new(Lcm::new(&u).map_err(|e| format!("ack URL {u}: {e}"))?)))
+            }
         }
     };
     let r = match &opts.mode {
         Mode::Live => {
-            let lo = LiveOptions { url: url.clone(), seed: opts.seed, run_for: None, record_inputs: opts.record_inputs.clone(), record_outputs: opts.record_outputs.clone() };
+            let lo = LiveOptions {
+                url: url.clone(),
+                seed: opts.seed,
+                run_for: None,
+                record_inputs: opts.record_inputs.clone(),
+                record_outputs: opts.record_outputs.clone(),
+            };
             run_live_host(host, &lo, lcm, stop).map_err(|e| e.to_string())
         }
         Mode::Follower => {
@@ -112,14 +136,26 @@ pub fn run<N: Node>(node: N, opts: &ShellOptions) -> Result<NodeStats, String> {
             run_follower_host(host, lcm, &acks()?, &hooks, stop).map_err(|e| e.to_string())
         }
         Mode::Master { followers, max_ticks, realtime } => {
-            let mo = MasterOptions { start_utime: 0, dt: 10_000, max_ticks: *max_ticks, ack_timeout: opts.ack_timeout, realtime: *realtime };
+            let mo = MasterOptions {
+                start_utime: 0,
+                dt: 10_000,
+                max_ticks: *max_ticks,
+                ack_timeout: opts.ack_timeout,
+                realtime: *realtime,
+            };
             run_master_host(host, followers.clone(), lcm, &acks()?, &mo, stop).map_err(|e| e.to_string())
         }
     };
     match &r {
-        Ok(s) => tracing::info!(node = name, "stopped: received {} published {} errors {} panics {}", s.received, s.published, s.errors, s.panics),
+        Ok(s) => tracing::info!(
+            node = name,
+            "stopped: received {} published {} errors {} panics {}",
+            s.received,
+            s.published,
+            s.errors,
+            s.panics
+        ),
         Err(e) => tracing::error!(node = name, "failed: {e}"),
     }
     r
 }
-

@@ -14,7 +14,11 @@ fn trainer_refuses_too_few_demos_and_garbage() {
     let out = h.deliver(1, "TRAIN_REQUEST", &req.encode().unwrap());
     assert_eq!(cdsp::TrainStatus::decode(&out[0].data).unwrap().state, cdsp::TrainStatus::TRAINING);
     let out = h.advance_to(20_000);
-    let st = out.iter().find(|o| o.channel == "TRAIN_STATUS").map(|o| cdsp::TrainStatus::decode(&o.data).unwrap()).unwrap();
+    let st = out
+        .iter()
+        .find(|o| o.channel == "TRAIN_STATUS")
+        .map(|o| cdsp::TrainStatus::decode(&o.data).unwrap())
+        .unwrap();
     assert_eq!(st.state, cdsp::TrainStatus::FAILED);
     assert!(st.message.contains("pouring"), "{}", st.message);
     assert!(!out.iter().any(|o| o.channel == "POSE_MODEL"), "no model without demonstrations");
@@ -24,7 +28,13 @@ fn trainer_refuses_too_few_demos_and_garbage() {
 #[test]
 fn generator_answers_plans_it_cannot_run_with_failed_status() {
     let mut h = NodeHost::new(PoseGenerator::new(GeneratorConfig::default()), 1);
-    let mut req = cdsp::PlanRequest { plan_id: 9, task: "pouring".into(), arm: "left".into(), goal_orientation: [1.0, 0.0, 0.0, 0.0], ..Default::default() };
+    let mut req = cdsp::PlanRequest {
+        plan_id: 9,
+        task: "pouring".into(),
+        arm: "left".into(),
+        goal_orientation: [1.0, 0.0, 0.0, 0.0],
+        ..Default::default()
+    };
     let out = h.deliver(0, "PLAN_REQUEST", &req.encode().unwrap());
     let st = cdsp::PlanStatus::decode(&out[0].data).unwrap();
     assert_eq!((st.state, st.plan_id), (cdsp::PlanStatus::FAILED, 9));
@@ -33,7 +43,11 @@ fn generator_answers_plans_it_cannot_run_with_failed_status() {
     let out = h.deliver(1, "PLAN_REQUEST", &req.encode().unwrap());
     assert!(cdsp::PlanStatus::decode(&out[0].data).unwrap().message.contains("arm"));
     // A forged model message: refused (hash / format checks), node alive.
-    let fake = cdsp::PoseModel { task: "pouring".into(), model_json: "{\"format\":\"cdsp-pose\"}".into(), ..Default::default() };
+    let fake = cdsp::PoseModel {
+        task: "pouring".into(),
+        model_json: "{\"format\":\"cdsp-pose\"}".into(),
+        ..Default::default()
+    };
     h.deliver(2, "POSE_MODEL", &fake.encode().unwrap());
     h.deliver(3, "ENDPOINT_STATE", b"short");
     assert_eq!(h.stats().errors, 4, "{:?}", h.last_error());

@@ -15,24 +15,11 @@ impl Clock for Wall {
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let n = args
-        .get(1)
-        .map(|s| s.parse().expect("n: a count"))
-        .unwrap_or(10_000);
-    let seed = args
-        .get(2)
-        .map(|s| s.parse().expect("seed: an integer"))
-        .unwrap_or(1);
+    let n = args.get(1).map(|s| s.parse().expect("n: a count")).unwrap_or(10_000);
+    let seed = args.get(2).map(|s| s.parse().expect("seed: an integer")).unwrap_or(1);
     let baxter = Baxter::new().expect("shipped URDF loads");
-    let cfg = IkBenchConfig {
-        n,
-        seed,
-        ..IkBenchConfig::default()
-    };
-    let report = run_ik_benchmark(&baxter, &cfg, &Wall(Instant::now()), &mut |_, _| {})
-        .expect("benchmark runs");
-    println!(
-        "{}",
-        serde_json::to_string_pretty(&report).expect("serialisable")
-    );
+    let cfg = IkBenchConfig { n, seed, ..IkBenchConfig::default() };
+    let report =
+        run_ik_benchmark(&baxter, &cfg, &Wall(Instant::now()), &mut |_, _| {}).expect("benchmark runs");
+    println!("{}", serde_json::to_string_pretty(&report).expect("serialisable"));
 }

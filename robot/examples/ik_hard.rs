@@ -5,10 +5,7 @@ use rand_chacha::ChaCha8Rng;
 use robot::{Arm, AttemptBudget, Baxter, IkOptions, IkTarget, JointVector, RobotError};
 
 fn main() {
-    let n: usize = std::env::args()
-        .nth(1)
-        .map(|s| s.parse().unwrap())
-        .unwrap_or(10_000);
+    let n: usize = std::env::args().nth(1).map(|s| s.parse().unwrap()).unwrap_or(10_000);
     let b = Baxter::new().unwrap();
     let mut hist = std::collections::BTreeMap::new();
     let mut fails = 0;
@@ -20,10 +17,7 @@ fn main() {
         for k in 0..n {
             let q: JointVector = std::array::from_fn(|i| rng.gen_range(lo[i]..=hi[i]));
             let goal = IkTarget::Pose(m.fk(&q).unwrap());
-            let opts = IkOptions {
-                rng_seed: k as u64,
-                ..IkOptions::default()
-            };
+            let opts = IkOptions { rng_seed: k as u64, ..IkOptions::default() };
             match m.ik_global(&goal, None, &mut AttemptBudget::new(2000), &opts) {
                 Ok(s) => {
                     total_iters += s.iterations;
@@ -40,15 +34,9 @@ fn main() {
                         eprintln!("{arm} hard target q={q:?} attempts {}", s.attempts);
                     }
                 }
-                Err(RobotError::Unreachable {
-                    best_pos_err_mm,
-                    best_rot_err_deg,
-                    ..
-                }) => {
+                Err(RobotError::Unreachable { best_pos_err_mm, best_rot_err_deg, .. }) => {
                     fails += 1;
-                    eprintln!(
-                        "{arm} FAIL q={q:?} best {best_pos_err_mm} mm {best_rot_err_deg} deg"
-                    );
+                    eprintln!("{arm} FAIL q={q:?} best {best_pos_err_mm} mm {best_rot_err_deg} deg");
                 }
                 Err(e) => panic!("{e}"),
             }

@@ -83,27 +83,16 @@ impl IkStats {
             let idx = ((f * n as f64).ceil() as usize).clamp(1, n) - 1;
             times_ns[idx] as f64 * 1e-6
         };
-        let mean = if n == 0 {
-            0.0
-        } else {
-            times_ns.iter().map(|&t| t as f64).sum::<f64>() / n as f64 * 1e-6
-        };
+        let mean =
+            if n == 0 { 0.0 } else { times_ns.iter().map(|&t| t as f64).sum::<f64>() / n as f64 * 1e-6 };
         IkStats {
             n,
             solved,
-            solve_rate: if n == 0 {
-                0.0
-            } else {
-                solved as f64 / n as f64
-            },
+            solve_rate: if n == 0 { 0.0 } else { solved as f64 / n as f64 },
             mean_ms: mean,
             median_ms: q(0.5),
             p99_ms: q(0.99),
-            mean_attempts: if n == 0 {
-                0.0
-            } else {
-                attempts as f64 / n as f64
-            },
+            mean_attempts: if n == 0 { 0.0 } else { attempts as f64 / n as f64 },
         }
     }
 }
@@ -145,11 +134,8 @@ pub fn run_ik_benchmark(
             reason: "must be finite and >= 0".into(),
         });
     }
-    let opts = IkOptions {
-        tol_position: cfg.tol_position,
-        tol_rotation: cfg.tol_rotation,
-        ..IkOptions::default()
-    };
+    let opts =
+        IkOptions { tol_position: cfg.tol_position, tol_rotation: cfg.tol_rotation, ..IkOptions::default() };
     let total = 2 * cfg.n * Arm::BOTH.len();
     let mut done = 0;
     let mut per_arm = BTreeMap::new();
@@ -158,9 +144,7 @@ pub fn run_ik_benchmark(
         let model = baxter.arm(arm);
         let (lo, hi) = (model.lower(), model.upper());
         let mut rng = ChaCha8Rng::seed_from_u64(
-            cfg.seed
-                .wrapping_mul(0x9E37_79B9_7F4A_7C15)
-                .wrapping_add(arm_index as u64),
+            cfg.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(arm_index as u64),
         );
         let (mut g, mut t) = (Acc::default(), Acc::default());
         for k in 0..cfg.n {
@@ -179,10 +163,8 @@ pub fn run_ik_benchmark(
                     && model.within_limits(q, 0.0))
             };
             // Each target gets its own restart stream so a run is reproducible target by target.
-            let opts_k = IkOptions {
-                rng_seed: cfg.seed ^ ((arm_index as u64) << 40) ^ k as u64,
-                ..opts.clone()
-            };
+            let opts_k =
+                IkOptions { rng_seed: cfg.seed ^ ((arm_index as u64) << 40) ^ k as u64, ..opts.clone() };
 
             let t0 = clock.now_ns();
             let mut budget = ClockBudget::new(clock, cfg.budget_ns);

@@ -29,9 +29,7 @@ pub struct AttemptBudget {
 
 impl AttemptBudget {
     pub fn new(attempts: usize) -> Self {
-        AttemptBudget {
-            remaining: attempts,
-        }
+        AttemptBudget { remaining: attempts }
     }
 }
 
@@ -58,10 +56,7 @@ pub struct ClockBudget<'a, C: Clock + ?Sized> {
 impl<'a, C: Clock + ?Sized> ClockBudget<'a, C> {
     /// A budget of `budget_ns` nanoseconds from now on `clock`.
     pub fn new(clock: &'a C, budget_ns: u64) -> Self {
-        ClockBudget {
-            clock,
-            deadline_ns: clock.now_ns().saturating_add(budget_ns),
-        }
+        ClockBudget { clock, deadline_ns: clock.now_ns().saturating_add(budget_ns) }
     }
 }
 

@@ -83,27 +83,15 @@ pub struct JointCommand {
 impl JointCommand {
     /// Position mode, all joints in chain order.
     pub fn position_all(q: &JointVector) -> Self {
-        JointCommand {
-            mode: JointMode::Position,
-            names: Vec::new(),
-            values: q.to_vec(),
-        }
+        JointCommand { mode: JointMode::Position, names: Vec::new(), values: q.to_vec() }
     }
     /// Raw position mode, all joints in chain order.
     pub fn raw_position_all(q: &JointVector) -> Self {
-        JointCommand {
-            mode: JointMode::RawPosition,
-            names: Vec::new(),
-            values: q.to_vec(),
-        }
+        JointCommand { mode: JointMode::RawPosition, names: Vec::new(), values: q.to_vec() }
     }
     /// Velocity mode, all joints in chain order.
     pub fn velocity_all(v: &JointVector) -> Self {
-        JointCommand {
-            mode: JointMode::Velocity,
-            names: Vec::new(),
-            values: v.to_vec(),
-        }
+        JointCommand { mode: JointMode::Velocity, names: Vec::new(), values: v.to_vec() }
     }
 }
 
@@ -129,10 +117,7 @@ pub struct TeachTarget {
 impl TeachTarget {
     /// A full pose target.
     pub fn pose(p: &Pose) -> Self {
-        TeachTarget {
-            position: p.position,
-            orientation: Some(p.orientation),
-        }
+        TeachTarget { position: p.position, orientation: Some(p.orientation) }
     }
 }
 
@@ -190,11 +175,7 @@ impl Default for EmulatorConfig {
 impl EmulatorConfig {
     fn check(&self) -> Result<(), RobotError> {
         let bad = |name: &str, value: f64, reason: &str| {
-            Err(RobotError::InvalidParameter {
-                name: name.into(),
-                value,
-                reason: reason.into(),
-            })
+            Err(RobotError::InvalidParameter { name: name.into(), value, reason: reason.into() })
         };
         if !(self.tick_hz.is_finite() && (10.0..=1e6).contains(&self.tick_hz)) {
             return bad("tick_hz", self.tick_hz, "must be within 10 Hz .. 1 MHz");
@@ -208,7 +189,11 @@ impl EmulatorConfig {
             ("raw_time_constant_s", self.raw_time_constant_s),
         ] {
             if !(v.is_finite() && v >= dt) {
-                return bad(name, v, "must be finite and at least one tick (1/tick_hz), or the servo loop is unstable");
+                return bad(
+                    name,
+                    v,
+                    "must be finite and at least one tick (1/tick_hz), or the servo loop is unstable",
+                );
             }
         }
         for (i, a) in self.accel_limit.iter().enumerate() {
@@ -217,11 +202,7 @@ impl EmulatorConfig {
             }
         }
         if !(self.command_timeout_s.is_finite() && self.command_timeout_s > 0.0) {
-            return bad(
-                "command_timeout_s",
-                self.command_timeout_s,
-                "must be positive",
-            );
+            return bad("command_timeout_s", self.command_timeout_s, "must be positive");
         }
         for (name, v) in [
             ("position_noise_std", self.position_noise_std),
@@ -233,15 +214,9 @@ impl EmulatorConfig {
                 return bad(name, v, "must be finite and >= 0");
             }
         }
-        if !(self.teach_rate_hz.is_finite()
-            && self.teach_rate_hz > 0.0
-            && self.teach_rate_hz <= self.tick_hz)
+        if !(self.teach_rate_hz.is_finite() && self.teach_rate_hz > 0.0 && self.teach_rate_hz <= self.tick_hz)
         {
-            return bad(
-                "teach_rate_hz",
-                self.teach_rate_hz,
-                "must be positive and at most tick_hz",
-            );
+            return bad("teach_rate_hz", self.teach_rate_hz, "must be positive and at most tick_hz");
         }
         Ok(())
     }
@@ -368,8 +343,7 @@ impl Emulator {
         if cmd.mode == JointMode::Torque {
             return Err(RobotError::UnsupportedMode {
                 mode: 3,
-                reason: "the emulator has no dynamic model; use POSITION, VELOCITY or RAW_POSITION"
-                    .into(),
+                reason: "the emulator has no dynamic model; use POSITION, VELOCITY or RAW_POSITION".into(),
             });
         }
         let indices: Vec<usize> = if cmd.names.is_empty() {
@@ -462,14 +436,9 @@ impl Emulator {
         let target = match target {
             Some(t) => {
                 check_finite("teaching target position", t.position.as_slice())?;
-                let orientation = t
-                    .orientation
-                    .map(|o| checked_unit("teaching target quaternion", &o))
-                    .transpose()?;
-                Some(TeachTarget {
-                    position: t.position,
-                    orientation,
-                })
+                let orientation =
+                    t.orientation.map(|o| checked_unit("teaching target quaternion", &o)).transpose()?;
+                Some(TeachTarget { position: t.position, orientation })
             }
             None => None,
         };
@@ -582,9 +551,7 @@ impl Emulator {
             // Brake so the joint can stop at its limits, and never exceed its maximum speed.
             let up = (2.0 * a * (j.upper - self.q[i]).max(0.0)).sqrt();
             let down = -(2.0 * a * (self.q[i] - j.lower).max(0.0)).sqrt();
-            let vd = v_des[i]
-                .clamp(down, up)
-                .clamp(-j.max_velocity, j.max_velocity);
+            let vd = v_des[i].clamp(down, up).clamp(-j.max_velocity, j.max_velocity);
             let dv = (vd - self.v[i]).clamp(-a * dt, a * dt);
             let v = (self.v[i] + dv).clamp(-j.max_velocity, j.max_velocity);
             self.acc[i] = (v - self.v[i]) / dt;
@@ -634,9 +601,7 @@ impl Emulator {
         };
         // Keep the direction, respect every joint's speed limit.
         let joints = self.model.joints();
-        let scale = (0..DOF)
-            .map(|i| (dq[i].abs() / joints[i].max_velocity).max(1.0))
-            .fold(1.0, f64::max);
+        let scale = (0..DOF).map(|i| (dq[i].abs() / joints[i].max_velocity).max(1.0)).fold(1.0, f64::max);
         std::array::from_fn(|i| dq[i] / scale)
     }
 

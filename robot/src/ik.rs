@@ -58,10 +58,7 @@ impl IkTarget {
             IkTarget::Pose(p) => {
                 check_finite("IK target position", p.position.as_slice())?;
                 let orientation = checked_unit("IK target quaternion", &p.orientation)?;
-                Ok(IkTarget::Pose(Pose {
-                    position: p.position,
-                    orientation,
-                }))
+                Ok(IkTarget::Pose(Pose { position: p.position, orientation }))
             }
             IkTarget::Position(p) => {
                 check_finite("IK target position", p.as_slice())?;
@@ -111,10 +108,7 @@ impl Default for IkOptions {
 
 impl IkOptions {
     fn check(&self) -> Result<(), RobotError> {
-        for (name, v) in [
-            ("tol_position", self.tol_position),
-            ("tol_rotation", self.tol_rotation),
-        ] {
+        for (name, v) in [("tol_position", self.tol_position), ("tol_rotation", self.tol_rotation)] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(RobotError::InvalidParameter {
                     name: name.into(),
@@ -202,12 +196,7 @@ impl Problem<'_> {
         let e = Vec6::new(ep.x, ep.y, ep.z, er.x, er.y, er.z);
         let pos = ep.norm();
         let rot = er.norm();
-        Residual {
-            e,
-            cost: e.norm_squared(),
-            pos,
-            rot,
-        }
+        Residual { e, cost: e.norm_squared(), pos, rot }
     }
 
     #[inline]
@@ -226,12 +215,7 @@ impl Problem<'_> {
         let mut cost_window = [res.cost; 8];
         while iterations < max_iterations {
             if self.converged(&res) {
-                return Attempt {
-                    q,
-                    res,
-                    converged: true,
-                    iterations,
-                };
+                return Attempt { q, res, converged: true, iterations };
             }
             iterations += 1;
             let jac = frames.jacobian();
@@ -272,12 +256,7 @@ impl Problem<'_> {
             }
         }
         let converged = self.converged(&res);
-        Attempt {
-            q,
-            res,
-            converged,
-            iterations,
-        }
+        Attempt { q, res, converged, iterations }
     }
 
     /// The damped step with joints at a limit (and pushed outward) frozen.
@@ -368,9 +347,8 @@ impl ArmModel {
             let mut rng = ChaCha8Rng::seed_from_u64(opts.rng_seed);
             let w = opts.tracking_perturbation;
             for _ in 0..opts.tracking_restarts {
-                let q0: JointVector = std::array::from_fn(|i| {
-                    seed[i] + if w > 0.0 { rng.gen_range(-w..=w) } else { 0.0 }
-                });
+                let q0: JointVector =
+                    std::array::from_fn(|i| seed[i] + if w > 0.0 { rng.gen_range(-w..=w) } else { 0.0 });
                 let a = prob.attempt(&q0, opts.max_iterations);
                 attempts += 1;
                 iterations += a.iterations;
@@ -408,8 +386,7 @@ impl ArmModel {
             Some(s) => self.check_joints("IK seed", s)?,
             None => self.mid_range(),
         };
-        self.ik_multi(target, &[seed], &seed, budget, opts)
-            .map(|(s, _)| s)
+        self.ik_multi(target, &[seed], &seed, budget, opts).map(|(s, _)| s)
     }
 
     /// Tries `seeds` in order, then random restarts, until a solution (plus `extra_attempts`
@@ -464,20 +441,10 @@ impl ArmModel {
         }
         match found {
             Some((a, index)) => Ok((
-                IkSolution {
-                    q: a.q,
-                    pos_err_m: a.res.pos,
-                    rot_err_rad: a.res.rot,
-                    attempts,
-                    iterations,
-                },
+                IkSolution { q: a.q, pos_err_m: a.res.pos, rot_err_rad: a.res.rot, attempts, iterations },
                 index,
             )),
-            None => Err(self.unreachable(
-                best.as_ref().expect("at least one attempt"),
-                attempts,
-                iterations,
-            )),
+            None => Err(self.unreachable(best.as_ref().expect("at least one attempt"), attempts, iterations)),
         }
     }
 }
@@ -530,16 +497,9 @@ impl ArmModel {
         budget: &mut dyn Budget,
         opts: &IkOptions,
     ) -> Result<IkResponse, RobotError> {
-        let user = req
-            .user_seed
-            .as_deref()
-            .map(|s| self.check_joints("IK user seed", s))
-            .transpose()?;
-        let current = req
-            .current
-            .as_deref()
-            .map(|s| self.check_joints("IK current angles", s))
-            .transpose()?;
+        let user = req.user_seed.as_deref().map(|s| self.check_joints("IK user seed", s)).transpose()?;
+        let current =
+            req.current.as_deref().map(|s| self.check_joints("IK current angles", s)).transpose()?;
         let mut seeds: Vec<(JointVector, SeedUsed)> = Vec::new();
         match req.seed_mode {
             SeedMode::Auto => {
@@ -548,16 +508,12 @@ impl ArmModel {
                 seeds.push((self.mid_range(), SeedUsed::MidRange));
             }
             SeedMode::User => seeds.push((
-                user.ok_or_else(|| {
-                    RobotError::BadRequest("seed mode user needs user seed angles".into())
-                })?,
+                user.ok_or_else(|| RobotError::BadRequest("seed mode user needs user seed angles".into()))?,
                 SeedUsed::User,
             )),
             SeedMode::Current => seeds.push((
                 current.ok_or_else(|| {
-                    RobotError::BadRequest(
-                        "seed mode current needs the current joint angles".into(),
-                    )
+                    RobotError::BadRequest("seed mode current needs the current joint angles".into())
                 })?,
                 SeedUsed::Current,
             )),
@@ -565,9 +521,6 @@ impl ArmModel {
         let list: Vec<JointVector> = seeds.iter().map(|s| s.0).collect();
         let (solution, index) = self.ik_multi(&req.target, &list, &list[0], budget, opts)?;
         let seed_used = seeds.get(index).map(|s| s.1).unwrap_or(SeedUsed::Random);
-        Ok(IkResponse {
-            solution,
-            seed_used,
-        })
+        Ok(IkResponse { solution, seed_used })
     }
 }

@@ -37,9 +37,7 @@ pub type Jacobian = SMatrix<f64, 6, DOF>;
 pub type JointVector = [f64; DOF];
 
 /// Which arm.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, serde::Serialize, serde::Deserialize,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Arm {
     Left,
@@ -120,10 +118,7 @@ struct Frame {
 
 impl Frame {
     fn from_iso(iso: &Isometry3<f64>) -> Self {
-        Frame {
-            r: iso.rotation.to_rotation_matrix().into_inner(),
-            t: iso.translation.vector,
-        }
+        Frame { r: iso.rotation.to_rotation_matrix().into_inner(), t: iso.translation.vector }
     }
 }
 
@@ -204,21 +199,16 @@ impl ArmModel {
 
     /// Index of a joint by its full name (`left_e1`).
     pub fn joint_index(&self, name: &str) -> Result<usize, RobotError> {
-        self.joints
-            .iter()
-            .position(|j| j.name == name)
-            .ok_or_else(|| RobotError::UnknownJoint {
-                name: name.to_string(),
-                arm: self.arm,
-                expected: self.joints.iter().map(|j| j.name.clone()).collect(),
-            })
+        self.joints.iter().position(|j| j.name == name).ok_or_else(|| RobotError::UnknownJoint {
+            name: name.to_string(),
+            arm: self.arm,
+            expected: self.joints.iter().map(|j| j.name.clone()).collect(),
+        })
     }
 
     /// Whether every angle is within its limits (with `slack` rad of tolerance).
     pub fn within_limits(&self, q: &JointVector, slack: f64) -> bool {
-        q.iter()
-            .zip(&self.joints)
-            .all(|(v, j)| *v >= j.lower - slack && *v <= j.upper + slack)
+        q.iter().zip(&self.joints).all(|(v, j)| *v >= j.lower - slack && *v <= j.upper + slack)
     }
 
     /// Clamps every angle into its range.
@@ -276,12 +266,7 @@ impl ArmModel {
             origin[i] = p;
             r = rot_z(&r, q[i]);
         }
-        FkFrames {
-            axis,
-            origin,
-            tip_r: r * self.tool.r,
-            tip_p: p + r * self.tool.t,
-        }
+        FkFrames { axis, origin, tip_r: r * self.tool.r, tip_p: p + r * self.tool.t }
     }
 
     fn from_urdf(robot: &urdf_rs::Robot, arm: Arm) -> Result<Self, RobotError> {
@@ -291,17 +276,13 @@ impl ArmModel {
         let mut link = tip.clone();
         while let Some(j) = robot.joints.iter().find(|j| j.child.link == link) {
             if path.len() > robot.joints.len() {
-                return Err(RobotError::UrdfModel(format!(
-                    "joint loop above link {tip}"
-                )));
+                return Err(RobotError::UrdfModel(format!("joint loop above link {tip}")));
             }
             path.push(j);
             link = j.parent.link.clone();
         }
         if path.is_empty() {
-            return Err(RobotError::UrdfModel(format!(
-                "no joint has child link {tip:?}"
-            )));
+            return Err(RobotError::UrdfModel(format!("no joint has child link {tip:?}")));
         }
         if link != "base" {
             return Err(RobotError::UrdfModel(format!(
@@ -332,13 +313,14 @@ impl ArmModel {
                         )));
                     }
                     let a = Vector3::new(j.axis.xyz[0], j.axis.xyz[1], j.axis.xyz[2]);
-                    let a = Unit::try_new(a, 1e-9).ok_or_else(|| {
-                        RobotError::UrdfModel(format!("joint {} has a zero axis", j.name))
-                    })?;
+                    let a = Unit::try_new(a, 1e-9)
+                        .ok_or_else(|| RobotError::UrdfModel(format!("joint {} has a zero axis", j.name)))?;
                     // Turn the joint frame so its axis is +z: Rot(a, q) = Q Rz(q) Qᵀ; Qᵀ is
                     // folded into whatever follows.
-                    let qz = UnitQuaternion::rotation_between_axis(&Vector3::z_axis(), &a)
-                        .unwrap_or_else(|| UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI));
+                    let qz =
+                        UnitQuaternion::rotation_between_axis(&Vector3::z_axis(), &a).unwrap_or_else(|| {
+                            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+                        });
                     let q_iso = Isometry3::from_parts(Translation3::identity(), qz);
                     origins.push(Frame::from_iso(&(pending * origin * q_iso)));
                     pending = q_iso.inverse();
@@ -412,13 +394,10 @@ impl Baxter {
     /// Loads a Baxter-shaped URDF (both arms, joints named `left_s0` … `right_w2`, gripper links
     /// `left_gripper` / `right_gripper`), validating it against `k`'s FK.
     pub fn from_urdf_str(text: &str) -> Result<Self, RobotError> {
-        let urdf =
-            urdf_rs::read_from_string(text).map_err(|e| RobotError::UrdfParse(e.to_string()))?;
+        let urdf = urdf_rs::read_from_string(text).map_err(|e| RobotError::UrdfParse(e.to_string()))?;
         if urdf.joints.iter().any(|j| j.mimic.is_some()) {
             // k panics on a mimic joint whose leader is missing; Baxter's arms have none anyway.
-            return Err(RobotError::UrdfModel(
-                "mimic joints are not supported".into(),
-            ));
+            return Err(RobotError::UrdfModel("mimic joints are not supported".into()));
         }
         let baxter = Baxter {
             left: ArmModel::from_urdf(&urdf, Arm::Left)?,
@@ -446,29 +425,18 @@ impl Baxter {
     pub fn k_chain(&self, arm: Arm) -> Result<k::SerialChain<f64>, RobotError> {
         let chain: k::Chain<f64> = k::Chain::from(&self.urdf);
         let end = format!("{}_endpoint", arm.name());
-        let node = chain
-            .iter()
-            .find(|n| n.joint().name == end)
-            .ok_or_else(|| {
-                RobotError::UrdfModel(format!(
-                    "k chain has no joint {end:?} (the gripper frame joint)"
-                ))
-            })?;
+        let node = chain.iter().find(|n| n.joint().name == end).ok_or_else(|| {
+            RobotError::UrdfModel(format!("k chain has no joint {end:?} (the gripper frame joint)"))
+        })?;
         let serial = k::SerialChain::from_end(node);
         if serial.dof() != DOF {
-            return Err(RobotError::UrdfModel(format!(
-                "k chain to {end} has {} DOF",
-                serial.dof()
-            )));
+            return Err(RobotError::UrdfModel(format!("k chain to {end} has {} DOF", serial.dof())));
         }
         Ok(serial)
     }
 
     /// The gripper pose from `k`'s own FK (reference for tests and validation).
-    pub fn k_fk(
-        chain: &k::SerialChain<f64>,
-        q: &JointVector,
-    ) -> Result<Isometry3<f64>, RobotError> {
+    pub fn k_fk(chain: &k::SerialChain<f64>, q: &JointVector) -> Result<Isometry3<f64>, RobotError> {
         chain.set_joint_positions_unchecked(q);
         chain.update_transforms();
         Ok(chain.end_transform())

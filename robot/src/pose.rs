@@ -30,10 +30,7 @@ impl Pose {
     /// From a rotation matrix and a position.
     pub fn from_matrix(r: &Matrix3<f64>, p: &Vector3<f64>) -> Self {
         let rot = Rotation3::from_matrix_unchecked(*r);
-        Pose {
-            position: *p,
-            orientation: UnitQuaternion::from_rotation_matrix(&rot),
-        }
+        Pose { position: *p, orientation: UnitQuaternion::from_rotation_matrix(&rot) }
     }
 
     /// From untrusted numbers: `position` = x, y, z (m); `wxyz` = a quaternion, scalar first.
@@ -103,27 +100,18 @@ impl Pose {
 
     /// From an nalgebra isometry.
     pub fn from_isometry(iso: &Isometry3<f64>) -> Self {
-        Pose {
-            position: iso.translation.vector,
-            orientation: iso.rotation,
-        }
+        Pose { position: iso.translation.vector, orientation: iso.rotation }
     }
 
     /// Position distance (m) and rotation angle (rad) between two poses.
     pub fn distance(&self, other: &Pose) -> (f64, f64) {
-        (
-            (self.position - other.position).norm(),
-            self.orientation.angle_to(&other.orientation),
-        )
+        ((self.position - other.position).norm(), self.orientation.angle_to(&other.orientation))
     }
 }
 
 /// Re-validates a quaternion that arrived typed as unit (it may have been built unchecked):
 /// renormalised if within [`QUATERNION_NORM_TOLERANCE`] of unit norm, refused otherwise.
-pub fn checked_unit(
-    what: &str,
-    q: &UnitQuaternion<f64>,
-) -> Result<UnitQuaternion<f64>, RobotError> {
+pub fn checked_unit(what: &str, q: &UnitQuaternion<f64>) -> Result<UnitQuaternion<f64>, RobotError> {
     check_finite(what, q.coords.as_slice())?;
     let norm = q.coords.norm();
     if (norm - 1.0).abs() > QUATERNION_NORM_TOLERANCE {
@@ -146,11 +134,7 @@ pub fn rotation_angle(r: &Matrix3<f64>) -> f64 {
 /// `vee((R − Rᵀ)/2)` = sin θ · axis.
 #[inline(always)]
 fn vee_skew(r: &Matrix3<f64>) -> Vector3<f64> {
-    Vector3::new(
-        r[(2, 1)] - r[(1, 2)],
-        r[(0, 2)] - r[(2, 0)],
-        r[(1, 0)] - r[(0, 1)],
-    ) * 0.5
+    Vector3::new(r[(2, 1)] - r[(1, 2)], r[(0, 2)] - r[(2, 0)], r[(1, 0)] - r[(0, 1)]) * 0.5
 }
 
 /// The rotation vector (axis · angle) of a rotation matrix, robust at every angle including π

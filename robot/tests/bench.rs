@@ -21,35 +21,20 @@ impl Clock for Fake {
 #[test]
 fn reduced_protocol_meets_the_solve_rate_targets_and_is_reproducible() {
     let b = Baxter::new().unwrap();
-    let cfg = IkBenchConfig {
-        n: 500,
-        seed: 3,
-        ..IkBenchConfig::default()
-    };
+    let cfg = IkBenchConfig { n: 500, seed: 3, ..IkBenchConfig::default() };
     let mut calls = 0;
     let r = run_ik_benchmark(&b, &cfg, &Fake(Cell::new(0)), &mut |_, _| calls += 1).unwrap();
     assert_eq!(calls, 2000);
     assert_eq!(r.global.n, 1000);
-    assert!(
-        r.global.solve_rate >= 0.9962,
-        "global solve rate {}",
-        r.global.solve_rate
-    );
-    assert!(
-        r.tracking.solve_rate >= 0.999,
-        "tracking solve rate {}",
-        r.tracking.solve_rate
-    );
+    assert!(r.global.solve_rate >= 0.9962, "global solve rate {}", r.global.solve_rate);
+    assert!(r.tracking.solve_rate >= 0.999, "tracking solve rate {}", r.tracking.solve_rate);
     assert_eq!(r.per_arm.len(), 2);
     let again = run_ik_benchmark(&b, &cfg, &Fake(Cell::new(0)), &mut |_, _| {}).unwrap();
     assert_eq!(r, again);
 }
 
 fn thread_cpu_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
     // SAFETY: clock_gettime writes one timespec into the valid pointer we pass.
     let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
     assert_eq!(rc, 0);

@@ -6,20 +6,13 @@ use std::time::Instant;
 
 use proptest::prelude::*;
 use robot::emulator::{ControlState, EmulatorConfig};
-use robot::{
-    Arm, Baxter, Emulator, JointCommand, JointMode, JointVector, RobotError, TeachTarget, DOF,
-};
+use robot::{Arm, Baxter, Emulator, JointCommand, JointMode, JointVector, RobotError, TeachTarget, DOF};
 
 const HALF_DEGREE: f64 = 0.008726646;
 
 fn emulator(cfg: EmulatorConfig) -> Emulator {
     let b = Baxter::new().unwrap();
-    Emulator::new(
-        b.arm(Arm::Left).clone(),
-        &[0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0],
-        cfg,
-    )
-    .unwrap()
+    Emulator::new(b.arm(Arm::Left).clone(), &[0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0], cfg).unwrap()
 }
 
 #[derive(Debug, Clone)]
@@ -33,10 +26,7 @@ enum Op {
 
 fn op() -> impl Strategy<Value = Op> {
     prop_oneof![
-        (
-            prop::sample::select(vec![1, 2, 4]),
-            prop::collection::vec(-6.0..6.0f64, DOF)
-        )
+        (prop::sample::select(vec![1, 2, 4]), prop::collection::vec(-6.0..6.0f64, DOF))
             .prop_map(|(m, v)| Op::Command(m, v)),
         (0..DOF, -6.0..6.0f64).prop_map(|(i, v)| Op::Partial(i, v)),
         (-0.5..1.5f64).prop_map(Op::Ratio),
@@ -115,10 +105,7 @@ proptest! {
 #[test]
 fn holds_after_the_command_timeout() {
     let mut emu = emulator(EmulatorConfig::default());
-    emu.command(&JointCommand::velocity_all(&[
-        0.5, 0.3, -0.4, 0.2, 1.0, -0.5, 0.8,
-    ]))
-    .unwrap();
+    emu.command(&JointCommand::velocity_all(&[0.5, 0.3, -0.4, 0.2, 1.0, -0.5, 0.8])).unwrap();
     emu.step(0.15).unwrap();
     assert_eq!(emu.control(), ControlState::Commanded(JointMode::Velocity));
     assert!(emu.true_velocity().iter().any(|v| v.abs() > 0.1));
@@ -130,10 +117,7 @@ fn holds_after_the_command_timeout() {
     assert!(emu.true_velocity().iter().all(|v| v.abs() < 1e-6));
     emu.step(5.0).unwrap();
     let later = emu.true_position();
-    assert!(
-        (0..DOF).all(|i| (later[i] - held[i]).abs() < 1e-9),
-        "drifted while holding"
-    );
+    assert!((0..DOF).all(|i| (later[i] - held[i]).abs() < 1e-9), "drifted while holding");
 }
 
 #[test]
@@ -165,42 +149,23 @@ fn speed_ratio_caps_position_mode_and_raw_mode_ignores_it() {
         }
     }
     for i in 0..DOF {
-        assert!(
-            vmax_pos[i] <= 0.3 * j[i].max_velocity + 1e-12,
-            "joint {i}: {}",
-            vmax_pos[i]
-        );
-        assert!(
-            vmax_raw[i] > 0.5 * j[i].max_velocity,
-            "raw mode joint {i} only reached {}",
-            vmax_raw[i]
-        );
+        assert!(vmax_pos[i] <= 0.3 * j[i].max_velocity + 1e-12, "joint {i}: {}", vmax_pos[i]);
+        assert!(vmax_raw[i] > 0.5 * j[i].max_velocity, "raw mode joint {i} only reached {}", vmax_raw[i]);
     }
 }
 
 #[test]
 fn beyond_limit_commands_are_clamped_and_flagged() {
     let mut emu = emulator(EmulatorConfig::default());
-    let r = emu
-        .command(&JointCommand::position_all(&[
-            0.0, -3.0, 0.0, 0.5, 0.0, 0.5, 0.0,
-        ]))
-        .unwrap();
+    let r = emu.command(&JointCommand::position_all(&[0.0, -3.0, 0.0, 0.5, 0.0, 0.5, 0.0])).unwrap();
     assert!(r.clamped);
     assert_eq!(r.clamped_joints, vec!["left_s1".to_string()]);
     for _ in 0..800 {
-        emu.command(&JointCommand::position_all(&[
-            0.0, -3.0, 0.0, 0.5, 0.0, 0.5, 0.0,
-        ]))
-        .unwrap();
+        emu.command(&JointCommand::position_all(&[0.0, -3.0, 0.0, 0.5, 0.0, 0.5, 0.0])).unwrap();
         emu.step(0.01).unwrap();
     }
     assert!((emu.true_position()[1] - (-2.147)).abs() < HALF_DEGREE);
-    let r = emu
-        .command(&JointCommand::velocity_all(&[
-            0.0, 0.0, 0.0, 0.0, 9.0, 0.0, 0.0,
-        ]))
-        .unwrap();
+    let r = emu.command(&JointCommand::velocity_all(&[0.0, 0.0, 0.0, 0.0, 9.0, 0.0, 0.0])).unwrap();
     assert!(r.clamped && r.clamped_joints == vec!["left_w0".to_string()]);
     let ok = emu.command(&JointCommand::position_all(&[0.0; 7])).unwrap();
     assert!(!ok.clamped);
@@ -210,10 +175,7 @@ fn beyond_limit_commands_are_clamped_and_flagged() {
 fn velocity_mode_stops_at_the_limits() {
     let mut emu = emulator(EmulatorConfig::default());
     for _ in 0..600 {
-        emu.command(&JointCommand::velocity_all(&[
-            1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-        ]))
-        .unwrap();
+        emu.command(&JointCommand::velocity_all(&[1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])).unwrap();
         emu.step(0.01).unwrap();
     }
     let q = emu.true_position();
@@ -244,36 +206,12 @@ fn partial_commands_by_joint_name() {
 #[test]
 fn bad_commands_are_clear_errors() {
     let mut emu = emulator(EmulatorConfig::default());
-    let e = emu
-        .command(&JointCommand::position_all(&[
-            0.0,
-            f64::NAN,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-        ]))
-        .unwrap_err();
+    let e = emu.command(&JointCommand::position_all(&[0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0])).unwrap_err();
     assert!(matches!(e, RobotError::NonFinite { index: 1, .. }), "{e}");
     let e = emu
-        .command(&JointCommand {
-            mode: JointMode::Position,
-            names: vec![],
-            values: vec![0.0; 6],
-        })
+        .command(&JointCommand { mode: JointMode::Position, names: vec![], values: vec![0.0; 6] })
         .unwrap_err();
-    assert!(
-        matches!(
-            e,
-            RobotError::WrongJointCount {
-                expected: 7,
-                got: 6,
-                ..
-            }
-        ),
-        "{e}"
-    );
+    assert!(matches!(e, RobotError::WrongJointCount { expected: 7, got: 6, .. }), "{e}");
     let e = emu
         .command(&JointCommand {
             mode: JointMode::Position,
@@ -289,57 +227,32 @@ fn bad_commands_are_clear_errors() {
             values: vec![0.0],
         })
         .unwrap_err();
-    assert!(
-        matches!(e, RobotError::UnknownJoint { .. }) && e.to_string().contains("right_s0"),
-        "{e}"
-    );
+    assert!(matches!(e, RobotError::UnknownJoint { .. }) && e.to_string().contains("right_s0"), "{e}");
     let e = emu.command(&JointCommand {
         mode: JointMode::Position,
         names: vec!["left_s0".into(), "left_s0".into()],
         values: vec![0.0; 2],
     });
     assert!(matches!(e, Err(RobotError::DuplicateJoint { .. })));
-    let e = emu.command(&JointCommand {
-        mode: JointMode::Torque,
-        names: vec![],
-        values: vec![0.0; 7],
-    });
-    assert!(matches!(
-        e,
-        Err(RobotError::UnsupportedMode { mode: 3, .. })
-    ));
-    assert!(matches!(
-        JointMode::from_code(9),
-        Err(RobotError::UnsupportedMode { mode: 9, .. })
-    ));
-    assert!(
-        emu.step(f64::NAN).is_err() && emu.step(-1.0).is_err() && emu.step(f64::INFINITY).is_err()
-    );
+    let e = emu.command(&JointCommand { mode: JointMode::Torque, names: vec![], values: vec![0.0; 7] });
+    assert!(matches!(e, Err(RobotError::UnsupportedMode { mode: 3, .. })));
+    assert!(matches!(JointMode::from_code(9), Err(RobotError::UnsupportedMode { mode: 9, .. })));
+    assert!(emu.step(f64::NAN).is_err() && emu.step(-1.0).is_err() && emu.step(f64::INFINITY).is_err());
     assert!(emu.set_speed_ratio(f64::NAN).is_err());
     assert_eq!(emu.set_speed_ratio(7.0).unwrap(), 1.0);
-    let mut t = TeachTarget {
-        position: nalgebra::Vector3::new(0.5, f64::NAN, 0.2),
-        orientation: None,
-    };
+    let mut t = TeachTarget { position: nalgebra::Vector3::new(0.5, f64::NAN, 0.2), orientation: None };
     assert!(emu.set_teaching_target(Some(t)).is_err());
     t.position.y = 0.3;
     assert!(emu.set_teaching_target(Some(t)).is_ok());
     // Bad configuration and initial angles.
     let b = Baxter::new().unwrap();
-    let bad = EmulatorConfig {
-        command_timeout_s: -1.0,
-        ..EmulatorConfig::default()
-    };
+    let bad = EmulatorConfig { command_timeout_s: -1.0, ..EmulatorConfig::default() };
     assert!(matches!(
         Emulator::new(b.arm(Arm::Left).clone(), &[0.0; 7], bad),
         Err(RobotError::InvalidParameter { .. })
     ));
     assert!(matches!(
-        Emulator::new(
-            b.arm(Arm::Left).clone(),
-            &[0.0; 3],
-            EmulatorConfig::default()
-        ),
+        Emulator::new(b.arm(Arm::Left).clone(), &[0.0; 3], EmulatorConfig::default()),
         Err(RobotError::WrongJointCount { .. })
     ));
     // The arm was not disturbed by any of it.
@@ -348,11 +261,7 @@ fn bad_commands_are_clear_errors() {
 
 #[test]
 fn noise_is_seeded_and_measurement_only() {
-    let cfg = |seed| EmulatorConfig {
-        position_noise_std: 1e-3,
-        seed,
-        ..EmulatorConfig::default()
-    };
+    let cfg = |seed| EmulatorConfig { position_noise_std: 1e-3, seed, ..EmulatorConfig::default() };
     let (mut a, mut b, mut c) = (emulator(cfg(5)), emulator(cfg(5)), emulator(cfg(6)));
     let mut sum2 = 0.0;
     let mut n = 0;
@@ -383,8 +292,7 @@ fn teaching_mode_follows_the_hand_and_overrides_commands() {
     let hand_q: JointVector = std::array::from_fn(|i| q0[i] + if i % 2 == 0 { 0.25 } else { -0.2 });
     let hand = model.fk(&hand_q).unwrap();
     emu.set_teaching(true);
-    emu.set_teaching_target(Some(TeachTarget::pose(&hand)))
-        .unwrap();
+    emu.set_teaching_target(Some(TeachTarget::pose(&hand))).unwrap();
     let r = emu.command(&JointCommand::position_all(&[0.0; 7])).unwrap();
     assert!(r.overridden_by_teaching);
     let joints = model.joints().clone();
@@ -395,10 +303,7 @@ fn teaching_mode_follows_the_hand_and_overrides_commands() {
         }
     }
     let (dp, dr) = emu.gripper_pose().distance(&hand);
-    assert!(
-        dp < 1e-3 && dr < 1e-2,
-        "gripper {dp} m / {dr} rad from the hand"
-    );
+    assert!(dp < 1e-3 && dr < 1e-2, "gripper {dp} m / {dr} rad from the hand");
     assert_eq!(emu.control(), ControlState::Teaching);
     // Released: the arm stays where the hand left it, also after leaving teaching mode.
     emu.set_teaching_target(None).unwrap();
@@ -413,10 +318,7 @@ fn teaching_mode_follows_the_hand_and_overrides_commands() {
 /// CPU time of the calling thread (s): unlike the wall clock it does not count the time other
 /// builds on this shared 2-core machine hold the CPU.
 fn thread_cpu_s() -> f64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
     // SAFETY: clock_gettime writes one timespec into the valid pointer we pass.
     let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
     assert_eq!(rc, 0);
@@ -429,10 +331,7 @@ fn runs_over_1000_times_faster_than_real_time() {
     fn ratio(emu: &mut Emulator, mut chunk: impl FnMut(&mut Emulator)) -> (f64, f64) {
         let (c0, w0) = (thread_cpu_s(), Instant::now());
         chunk(emu);
-        (
-            60.0 / (thread_cpu_s() - c0),
-            60.0 / w0.elapsed().as_secs_f64(),
-        )
+        (60.0 / (thread_cpu_s() - c0), 60.0 / w0.elapsed().as_secs_f64())
     }
     let mut emu = emulator(EmulatorConfig::default());
     let goal = [1.0, -0.2, 0.5, 1.5, 0.5, 0.5, 1.0];
@@ -445,13 +344,9 @@ fn runs_over_1000_times_faster_than_real_time() {
     });
     // Teaching mode runs FK, a Jacobian and a 7×7 solve in its hand loop: the expensive case.
     let b = Baxter::new().unwrap();
-    let hand = b
-        .arm(Arm::Left)
-        .fk(&[0.3, -0.4, 0.2, 1.0, 0.1, 1.0, 0.2])
-        .unwrap();
+    let hand = b.arm(Arm::Left).fk(&[0.3, -0.4, 0.2, 1.0, 0.1, 1.0, 0.2]).unwrap();
     emu.set_teaching(true);
-    emu.set_teaching_target(Some(TeachTarget::pose(&hand)))
-        .unwrap();
+    emu.set_teaching_target(Some(TeachTarget::pose(&hand))).unwrap();
     let (teach_cpu, teach_wall) = ratio(&mut emu, |e| {
         for _ in 0..6000 {
             e.step(0.01).unwrap();
@@ -462,33 +357,19 @@ fn runs_over_1000_times_faster_than_real_time() {
         "emulator speed (simulated / CPU time, wall in brackets): position mode {cpu:.0}x ({wall:.0}x), teaching mode {teach_cpu:.0}x ({teach_wall:.0}x)"
     );
     assert!(cpu >= 1000.0, "position mode only {cpu:.0}x real time");
-    assert!(
-        teach_cpu >= 1000.0,
-        "teaching mode only {teach_cpu:.0}x real time"
-    );
+    assert!(teach_cpu >= 1000.0, "teaching mode only {teach_cpu:.0}x real time");
 }
 
 #[test]
 fn teaching_with_a_position_only_hand_and_a_refused_quaternion() {
     let b = Baxter::new().unwrap();
     let mut emu = emulator(EmulatorConfig::default());
-    let goal = b
-        .arm(Arm::Left)
-        .fk(&[0.3, -0.3, 0.2, 1.0, 0.2, 1.0, 0.3])
-        .unwrap();
+    let goal = b.arm(Arm::Left).fk(&[0.3, -0.3, 0.2, 1.0, 0.2, 1.0, 0.3]).unwrap();
     emu.set_teaching(true);
-    emu.set_teaching_target(Some(TeachTarget {
-        position: goal.position,
-        orientation: None,
-    }))
-    .unwrap();
+    emu.set_teaching_target(Some(TeachTarget { position: goal.position, orientation: None })).unwrap();
     emu.step(4.0).unwrap();
     assert!((emu.gripper_pose().position - goal.position).norm() < 1e-3);
-    let bad =
-        nalgebra::UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(3.0, 0.0, 0.0, 0.0));
-    let e = emu.set_teaching_target(Some(TeachTarget {
-        position: goal.position,
-        orientation: Some(bad),
-    }));
+    let bad = nalgebra::UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(3.0, 0.0, 0.0, 0.0));
+    let e = emu.set_teaching_target(Some(TeachTarget { position: goal.position, orientation: Some(bad) }));
     assert!(matches!(e, Err(RobotError::NonUnitQuaternion { .. })));
 }

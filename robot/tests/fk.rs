@@ -16,18 +16,10 @@ fn left_gripper_at_zero_matches_published_check_value() {
     let b = Baxter::new().unwrap();
     let p = b.arm(Arm::Left).fk(&[0.0; DOF]).unwrap();
     let expected = Vector3::new(0.8151, 1.0101, 0.3210);
-    assert!(
-        (p.position - expected).norm() < 1e-3,
-        "left gripper at q=0: {:?}",
-        p.position
-    );
+    assert!((p.position - expected).norm() < 1e-3, "left gripper at q=0: {:?}", p.position);
     let r = b.arm(Arm::Right).fk(&[0.0; DOF]).unwrap();
     let mirrored = Vector3::new(0.8151, -1.0101, 0.3210);
-    assert!(
-        (r.position - mirrored).norm() < 1e-3,
-        "right gripper at q=0: {:?}",
-        r.position
-    );
+    assert!((r.position - mirrored).norm() < 1e-3, "right gripper at q=0: {:?}", r.position);
 }
 
 #[test]
@@ -42,15 +34,9 @@ fn right_arm_mirrors_left() {
         let pl = left.fk(&ql).unwrap();
         let pr = right.fk(&qr).unwrap();
         let p_expected = Vector3::new(pl.position.x, -pl.position.y, pl.position.z);
-        assert!(
-            (pr.position - p_expected).norm() < 1e-9,
-            "position mirror at {ql:?}"
-        );
+        assert!((pr.position - p_expected).norm() < 1e-9, "position mirror at {ql:?}");
         let r_expected = s * pl.rotation_matrix() * s;
-        assert!(
-            (pr.rotation_matrix() - r_expected).norm() < 1e-9,
-            "rotation mirror at {ql:?}"
-        );
+        assert!((pr.rotation_matrix() - r_expected).norm() < 1e-9, "rotation mirror at {ql:?}");
     }
 }
 
@@ -120,13 +106,7 @@ fn model_carries_published_limits_speeds_and_efforts() {
     for arm in Arm::BOTH {
         let j = b.arm(arm).joints();
         let names: Vec<&str> = j.iter().map(|j| j.name.as_str()).collect();
-        assert_eq!(
-            names,
-            arm.joint_names()
-                .iter()
-                .map(String::as_str)
-                .collect::<Vec<_>>()
-        );
+        assert_eq!(names, arm.joint_names().iter().map(String::as_str).collect::<Vec<_>>());
         assert_eq!((j[1].lower, j[1].upper), (-2.147, 1.047));
         assert_eq!((j[3].lower, j[3].upper), (-0.05, 2.618));
         assert_eq!(j[1].max_effort, 100.0);
@@ -141,18 +121,8 @@ fn urdf_has_every_frame_of_the_arm() {
     let b = Baxter::new().unwrap();
     let links: Vec<&str> = b.urdf().links.iter().map(|l| l.name.as_str()).collect();
     for side in ["left", "right"] {
-        for l in [
-            "arm_mount",
-            "upper_shoulder",
-            "wrist",
-            "hand",
-            "gripper_base",
-            "gripper",
-        ] {
-            assert!(
-                links.contains(&format!("{side}_{l}").as_str()),
-                "missing link {side}_{l}"
-            );
+        for l in ["arm_mount", "upper_shoulder", "wrist", "hand", "gripper_base", "gripper"] {
+            assert!(links.contains(&format!("{side}_{l}").as_str()), "missing link {side}_{l}");
         }
     }
     assert!(links.contains(&"base") && links.contains(&"torso"));
@@ -162,25 +132,16 @@ fn urdf_has_every_frame_of_the_arm() {
 fn bad_fk_input_is_an_error() {
     let b = Baxter::new().unwrap();
     let a = b.arm(Arm::Left);
-    assert!(matches!(
-        a.fk(&[0.0; 6]),
-        Err(robot::RobotError::WrongJointCount { .. })
-    ));
+    assert!(matches!(a.fk(&[0.0; 6]), Err(robot::RobotError::WrongJointCount { .. })));
     assert!(matches!(
         a.fk(&[0.0, 0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0]),
         Err(robot::RobotError::NonFinite { index: 2, .. })
     ));
-    assert!(matches!(
-        a.jacobian(&[f64::INFINITY; 7]),
-        Err(robot::RobotError::NonFinite { .. })
-    ));
+    assert!(matches!(a.jacobian(&[f64::INFINITY; 7]), Err(robot::RobotError::NonFinite { .. })));
     // A URDF that is not Baxter-shaped is refused with a reason.
     assert!(matches!(
         Baxter::from_urdf_str("<robot name=\"x\"><link name=\"base\"/></robot>"),
         Err(robot::RobotError::UrdfModel(_))
     ));
-    assert!(matches!(
-        Baxter::from_urdf_str("not xml"),
-        Err(robot::RobotError::UrdfParse(_))
-    ));
+    assert!(matches!(Baxter::from_urdf_str("not xml"), Err(robot::RobotError::UrdfParse(_))));
 }

@@ -26,7 +26,10 @@ const CHANNEL: &str = "SHIM_BURST";
 /// kernel grants twice the smaller of that and `net.core.rmem_max`, and each of our datagrams
 /// costs about 830 bytes of it on loopback (measured; 1 KiB assumed).
 fn while_stopped() -> u32 {
-    let rmem_max = std::fs::read_to_string("/proc/sys/net/core/rmem_max").ok().and_then(|s| s.trim().parse::<u64>().ok()).unwrap_or(212_992);
+    let rmem_max = std::fs::read_to_string("/proc/sys/net/core/rmem_max")
+        .ok()
+        .and_then(|s| s.trim().parse::<u64>().ok())
+        .unwrap_or(212_992);
     let fit = 2 * rmem_max.min(4_194_304) / 1024;
     (fit / 2).min(2_000) as u32
 }
@@ -45,7 +48,8 @@ fn kernel_drops(port: u16) -> u64 {
         let Ok(text) = std::fs::read_to_string(f) else { continue };
         for line in text.lines().skip(1) {
             let cols: Vec<&str> = line.split_whitespace().collect();
-            let local_port = cols.get(1).and_then(|a| a.rsplit(':').next()).and_then(|p| u16::from_str_radix(p, 16).ok());
+            let local_port =
+                cols.get(1).and_then(|a| a.rsplit(':').next()).and_then(|p| u16::from_str_radix(p, 16).ok());
             if local_port == Some(port) {
                 n += cols.last().and_then(|d| d.parse::<u64>().ok()).unwrap_or(0);
             }
@@ -74,7 +78,8 @@ fn burst_through_logger(port: u16, with_shim: bool, dir: &Path) -> Outcome {
         cmd.env_remove("LD_PRELOAD");
     }
     cmd.env("CDSP_LCM_QUEUE_SHIM_VERBOSE", "1").stderr(Stdio::piped());
-    let mut logger = ChildGuard(cmd.spawn().expect("lcm-logger (apt-get install liblcm-bin; tools/test installs it)"));
+    let mut logger =
+        ChildGuard(cmd.spawn().expect("lcm-logger (apt-get install liblcm-bin; tools/test installs it)"));
     let lcm = Lcm::new(&url).unwrap();
     assert!(
         wait_until(Duration::from_secs(10), || {
@@ -157,7 +162,10 @@ fn preloaded_shim_keeps_lcm_logger_from_dropping_a_burst() {
         with.stderr
     );
     assert!(!without.stderr.contains("lcm-queue-shim"), "{:?}", without.stderr);
-    assert_eq!(with.kernel_drops, 0, "the kernel dropped datagrams (socket buffer too small?): the test could not tell");
+    assert_eq!(
+        with.kernel_drops, 0,
+        "the kernel dropped datagrams (socket buffer too small?): the test could not tell"
+    );
     assert!(
         with.logged.iter().copied().eq(0..BURST),
         "with the shim lcm-logger must log all {BURST} messages in order; it logged {} (first gap at {:?})",

@@ -22,8 +22,7 @@ fn bytes_equal_lcm_gen_python_both_ways() {
             let value = Sampler::new(&set, seed * 1000 + name.len() as u64).value(name);
             let bytes = encode_json(name, &value);
             // our own round trip first
-            let (decoded_name, decoded) =
-                decode_any(&bytes).unwrap_or_else(|e| panic!("{name}: {e}"));
+            let (decoded_name, decoded) = decode_any(&bytes).unwrap_or_else(|e| panic!("{name}: {e}"));
             assert_eq!(decoded_name, *name);
             assert_eq!(decoded, value, "{name}: Rust decode(encode(v)) != v");
             cases.push(json!({"type": name, "value": value, "hex": hex(&bytes)}));
@@ -41,35 +40,23 @@ fn bytes_equal_lcm_gen_python_both_ways() {
         cases_path.to_str().unwrap(),
         out_path.to_str().unwrap(),
     ]);
-    let out: Vec<Value> =
-        serde_json::from_str(&std::fs::read_to_string(&out_path).unwrap()).unwrap();
+    let out: Vec<Value> = serde_json::from_str(&std::fs::read_to_string(&out_path).unwrap()).unwrap();
     assert_eq!(out.len(), expected.len());
     let mut total_bytes = 0;
     for ((name, value, bytes), o) in expected.iter().zip(&out) {
         assert_eq!(o["type"], json!(name));
         let py_hex = o["py_hex"].as_str().unwrap();
-        assert_eq!(
-            py_hex,
-            hex(bytes),
-            "{name}: lcm-gen's Python encodes {value} differently"
-        );
+        assert_eq!(py_hex, hex(bytes), "{name}: lcm-gen's Python encodes {value} differently");
         // Python decoded our bytes to the same values
-        assert_eq!(
-            &o["decoded"], value,
-            "{name}: lcm-gen's Python decodes our bytes differently"
-        );
+        assert_eq!(&o["decoded"], value, "{name}: lcm-gen's Python decodes our bytes differently");
         // we decode Python's bytes to the same values
         let py_bytes = unhex(py_hex);
-        let (_, ours) = decode_any(&py_bytes)
-            .unwrap_or_else(|e| panic!("{name}: decoding lcm-gen's bytes: {e}"));
+        let (_, ours) =
+            decode_any(&py_bytes).unwrap_or_else(|e| panic!("{name}: decoding lcm-gen's bytes: {e}"));
         assert_eq!(&ours, value, "{name}: our decoding of lcm-gen's bytes");
         total_bytes += bytes.len();
     }
-    eprintln!(
-        "{} cases over {} types, {total_bytes} bytes compared",
-        expected.len(),
-        types.len()
-    );
+    eprintln!("{} cases over {} types, {total_bytes} bytes compared", expected.len(), types.len());
 }
 
 #[test]
@@ -91,8 +78,7 @@ fn typed_values_decode_lcm_gen_python_bytes() {
     let dir = tempfile::tempdir().unwrap();
     let cases_path = dir.path().join("cases.json");
     let out_path = dir.path().join("out.json");
-    let cases =
-        json!([{"type": "cdsp.joint_command_t", "value": cmd.to_json(), "hex": hex(&bytes)}]);
+    let cases = json!([{"type": "cdsp.joint_command_t", "value": cmd.to_json(), "hex": hex(&bytes)}]);
     std::fs::write(&cases_path, cases.to_string()).unwrap();
     crosscheck(&[
         "bytes",
@@ -100,12 +86,8 @@ fn typed_values_decode_lcm_gen_python_bytes() {
         cases_path.to_str().unwrap(),
         out_path.to_str().unwrap(),
     ]);
-    let out: Vec<Value> =
-        serde_json::from_str(&std::fs::read_to_string(&out_path).unwrap()).unwrap();
-    assert_eq!(
-        JointCommand::decode(&unhex(out[0]["py_hex"].as_str().unwrap())).unwrap(),
-        cmd
-    );
+    let out: Vec<Value> = serde_json::from_str(&std::fs::read_to_string(&out_path).unwrap()).unwrap();
+    assert_eq!(JointCommand::decode(&unhex(out[0]["py_hex"].as_str().unwrap())).unwrap(), cmd);
     assert_eq!(out[0]["decoded"]["names"], json!(["left_s0", "left_é1"]));
 }
 
@@ -114,8 +96,5 @@ fn hex(b: &[u8]) -> String {
 }
 
 fn unhex(s: &str) -> Vec<u8> {
-    (0..s.len())
-        .step_by(2)
-        .map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap())
-        .collect()
+    (0..s.len()).step_by(2).map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap()).collect()
 }

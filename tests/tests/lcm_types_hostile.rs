@@ -74,14 +74,8 @@ fn truncated_at_every_offset_is_an_error() {
     for (name, bytes) in samples() {
         for cut in 0..bytes.len() {
             let (r, largest) = measured(|| decode_any(&bytes[..cut]));
-            let e = r.expect_err(&format!(
-                "{name} truncated to {cut} of {} bytes decoded",
-                bytes.len()
-            ));
-            assert!(
-                largest <= justified(cut),
-                "{name} cut at {cut}: allocated {largest} bytes"
-            );
+            let e = r.expect_err(&format!("{name} truncated to {cut} of {} bytes decoded", bytes.len()));
+            assert!(largest <= justified(cut), "{name} cut at {cut}: allocated {largest} bytes");
             if cut < 8 {
                 assert_eq!(e, DecodeError::TooShort { len: cut });
             } else {
@@ -94,18 +88,11 @@ fn truncated_at_every_offset_is_an_error() {
 
 #[test]
 fn wrong_fingerprint_is_refused() {
-    let hb = Heartbeat {
-        node: "x".into(),
-        ..Default::default()
-    };
+    let hb = Heartbeat { node: "x".into(), ..Default::default() };
     let mut b = hb.encode().unwrap();
     b[3] ^= 0x10;
     match Heartbeat::decode(&b) {
-        Err(DecodeError::WrongFingerprint {
-            type_name: "cdsp.heartbeat_t",
-            expected,
-            found,
-        }) => {
+        Err(DecodeError::WrongFingerprint { type_name: "cdsp.heartbeat_t", expected, found }) => {
             assert_eq!(expected, Heartbeat::FINGERPRINT);
             assert_eq!(found, Heartbeat::FINGERPRINT ^ (0x10 << 32));
         }
@@ -116,10 +103,7 @@ fn wrong_fingerprint_is_refused() {
     assert!(e.to_string().contains("none of the"), "{e}");
     // another type's bytes under this type's decoder
     let js = JointState::default().encode().unwrap();
-    assert!(matches!(
-        Heartbeat::decode(&js),
-        Err(DecodeError::WrongFingerprint { .. })
-    ));
+    assert!(matches!(Heartbeat::decode(&js), Err(DecodeError::WrongFingerprint { .. })));
 }
 
 /// A joint_state_t body up to and including num_joints.
@@ -153,10 +137,7 @@ fn negative_and_huge_lengths_are_refused_without_allocating() {
     let (r, largest) = measured(|| JointState::decode(&b));
     match r {
         Err(DecodeError::Field {
-            problem:
-                FieldProblem::LengthExceedsInput {
-                    count, remaining, ..
-                },
+            problem: FieldProblem::LengthExceedsInput { count, remaining, .. },
             ..
         }) => {
             assert_eq!(count, i32::MAX as usize);
@@ -175,13 +156,7 @@ fn negative_and_huge_lengths_are_refused_without_allocating() {
     let b = w.into_bytes();
     let (r, largest) = measured(|| Gmm::decode(&b));
     assert!(
-        matches!(
-            r,
-            Err(DecodeError::Field {
-                problem: FieldProblem::LengthExceedsInput { .. },
-                ..
-            })
-        ),
+        matches!(r, Err(DecodeError::Field { problem: FieldProblem::LengthExceedsInput { .. }, .. })),
         "{r:?}"
     );
     assert!(largest <= justified(b.len()));
@@ -210,16 +185,7 @@ fn negative_and_huge_lengths_are_refused_without_allocating() {
     w.bytes(b"abc\0");
     let b = w.into_bytes();
     let (r, largest) = measured(|| Heartbeat::decode(&b));
-    assert!(
-        matches!(
-            r,
-            Err(DecodeError::Field {
-                problem: FieldProblem::Truncated { .. },
-                ..
-            })
-        ),
-        "{r:?}"
-    );
+    assert!(matches!(r, Err(DecodeError::Field { problem: FieldProblem::Truncated { .. }, .. })), "{r:?}");
     assert!(largest <= justified(b.len()));
 }
 
@@ -235,11 +201,9 @@ fn heartbeat_with_node(raw: &[u8], len: i32) -> Vec<u8> {
 
 fn node_problem(b: &[u8]) -> FieldProblem {
     match Heartbeat::decode(b) {
-        Err(DecodeError::Field {
-            type_name: "cdsp.heartbeat_t",
-            field,
-            problem,
-        }) if field == "node" => problem,
+        Err(DecodeError::Field { type_name: "cdsp.heartbeat_t", field, problem }) if field == "node" => {
+            problem
+        }
         other => panic!("{other:?}"),
     }
 }
@@ -250,48 +214,24 @@ fn bad_strings_are_refused() {
         node_problem(&heartbeat_with_node(&[0xff, 0xfe, 0], 3)),
         FieldProblem::BadUtf8 { valid_up_to: 0 }
     );
-    assert_eq!(
-        node_problem(&heartbeat_with_node(b"abc", 3)),
-        FieldProblem::MissingNul { len: 3 }
-    );
-    assert_eq!(
-        node_problem(&heartbeat_with_node(b"a\0c\0", 4)),
-        FieldProblem::InteriorNul { at: 1 }
-    );
-    assert_eq!(
-        node_problem(&heartbeat_with_node(b"", 0)),
-        FieldProblem::BadStringLength(0)
-    );
-    assert_eq!(
-        node_problem(&heartbeat_with_node(b"", -7)),
-        FieldProblem::BadStringLength(-7)
-    );
+    assert_eq!(node_problem(&heartbeat_with_node(b"abc", 3)), FieldProblem::MissingNul { len: 3 });
+    assert_eq!(node_problem(&heartbeat_with_node(b"a\0c\0", 4)), FieldProblem::InteriorNul { at: 1 });
+    assert_eq!(node_problem(&heartbeat_with_node(b"", 0)), FieldProblem::BadStringLength(0));
+    assert_eq!(node_problem(&heartbeat_with_node(b"", -7)), FieldProblem::BadStringLength(-7));
     let e = Heartbeat::decode(&heartbeat_with_node(&[b'o', b'k', 0xc3, 0], 4)).unwrap_err();
-    assert_eq!(
-        e.to_string(),
-        "cdsp.heartbeat_t.node: string is not valid UTF-8 (error after 2 valid bytes)"
-    );
+    assert_eq!(e.to_string(), "cdsp.heartbeat_t.node: string is not valid UTF-8 (error after 2 valid bytes)");
 }
 
 #[test]
 fn oversized_and_trailing_bytes_are_refused() {
     let big = vec![0u8; lcmtypes::MAX_MESSAGE_SIZE + 1];
-    assert_eq!(
-        decode_any(&big).unwrap_err(),
-        DecodeError::TooLarge { len: big.len() }
-    );
-    assert!(matches!(
-        JointState::decode(&big),
-        Err(DecodeError::TooLarge { .. })
-    ));
+    assert_eq!(decode_any(&big).unwrap_err(), DecodeError::TooLarge { len: big.len() });
+    assert!(matches!(JointState::decode(&big), Err(DecodeError::TooLarge { .. })));
     let mut b = Heartbeat::default().encode().unwrap();
     b.push(0);
     assert_eq!(
         Heartbeat::decode(&b).unwrap_err(),
-        DecodeError::TrailingBytes {
-            type_name: "cdsp.heartbeat_t",
-            extra: 1
-        }
+        DecodeError::TrailingBytes { type_name: "cdsp.heartbeat_t", extra: 1 }
     );
     // an encoding over 2^28 bytes is refused too
     let huge = lcmtypes::fixtures::lcmtest::KitchenSink {
@@ -304,32 +244,15 @@ fn oversized_and_trailing_bytes_are_refused() {
 
 #[test]
 fn encode_refuses_inconsistent_values_and_says_which_field() {
-    let js = JointState {
-        num_joints: 2,
-        name: vec!["a".into()],
-        ..Default::default()
-    };
+    let js = JointState { num_joints: 2, name: vec!["a".into()], ..Default::default() };
     let e = js.encode().unwrap_err();
     assert_eq!(
         e.to_string(),
         "cdsp.joint_state_t.name: has 1 elements but its length member `num_joints` is 2: set `num_joints` to the array's length"
     );
-    let js = JointState {
-        num_joints: -1,
-        ..Default::default()
-    };
-    assert!(matches!(
-        js.encode(),
-        Err(EncodeError::LengthMismatch {
-            expected: -1,
-            actual: 0,
-            ..
-        })
-    ));
-    let hb = Heartbeat {
-        node: "a\0b".into(),
-        ..Default::default()
-    };
+    let js = JointState { num_joints: -1, ..Default::default() };
+    assert!(matches!(js.encode(), Err(EncodeError::LengthMismatch { expected: -1, actual: 0, .. })));
+    let hb = Heartbeat { node: "a\0b".into(), ..Default::default() };
     assert_eq!(
         hb.encode().unwrap_err().to_string(),
         "cdsp.heartbeat_t.node: string has a NUL byte at byte 1, which LCM strings cannot carry"
@@ -339,9 +262,7 @@ fn encode_refuses_inconsistent_values_and_says_which_field() {
     pm.position_gmm.k = 1;
     let e = pm.encode().unwrap_err().to_string();
     assert!(
-        e.starts_with(
-            "cdsp.pose_model_t.position_gmm.priors: has 0 elements but its length member `k` is 1"
-        ),
+        e.starts_with("cdsp.pose_model_t.position_gmm.priors: has 0 elements but its length member `k` is 1"),
         "{e}"
     );
     // inner dimensions are checked too
@@ -363,32 +284,18 @@ fn encode_refuses_inconsistent_values_and_says_which_field() {
 fn json_errors_name_the_path() {
     let mut v = JointState::default().to_json();
     v["position"] = serde_json::json!([1.0, "x"]);
-    let e = lcmtypes::encode_json("cdsp.joint_state_t", &v)
-        .unwrap_err()
-        .to_string();
-    assert_eq!(
-        e,
-        "JSON for cdsp.joint_state_t: at `.position[1]`: expected a number, found \"x\""
-    );
+    let e = lcmtypes::encode_json("cdsp.joint_state_t", &v).unwrap_err().to_string();
+    assert_eq!(e, "JSON for cdsp.joint_state_t: at `.position[1]`: expected a number, found \"x\"");
     let mut v = JointState::default().to_json();
     v["positon"] = serde_json::json!([]);
-    let e = lcmtypes::encode_json("cdsp.joint_state_t", &v)
-        .unwrap_err()
-        .to_string();
+    let e = lcmtypes::encode_json("cdsp.joint_state_t", &v).unwrap_err().to_string();
     assert!(e.contains("unknown field `positon`"), "{e}");
-    let e = lcmtypes::encode_json("cdsp.nope_t", &v)
-        .unwrap_err()
-        .to_string();
+    let e = lcmtypes::encode_json("cdsp.nope_t", &v).unwrap_err().to_string();
     assert!(e.contains("unknown LCM type `cdsp.nope_t`"));
     let mut v = lcmtypes::cdsp::EndpointState::default().to_json();
     v["position"] = serde_json::json!([1.0, 2.0]);
-    let e = lcmtypes::encode_json("cdsp.endpoint_state_t", &v)
-        .unwrap_err()
-        .to_string();
-    assert!(
-        e.contains("expected a list of exactly 3 elements, found 2"),
-        "{e}"
-    );
+    let e = lcmtypes::encode_json("cdsp.endpoint_state_t", &v).unwrap_err().to_string();
+    assert!(e.contains("expected a list of exactly 3 elements, found 2"), "{e}");
 }
 
 /// Flips, inserts and deletes random bytes of valid messages; every outcome must be an error or
@@ -412,24 +319,19 @@ fn mutate_and_check(rng: &mut ChaCha8Rng, base: &[u8]) -> bool {
             _ if b.len() > 12 => {
                 // a length-like field: a big or negative int32 somewhere after the fingerprint
                 let i = rng.gen_range(8..b.len() - 4);
-                let v: i32 = *[i32::MAX, i32::MIN, -1, 0x7fff_0000, 1 << 20]
-                    .get(rng.gen_range(0..5))
-                    .unwrap();
+                let v: i32 =
+                    *[i32::MAX, i32::MIN, -1, 0x7fff_0000, 1 << 20].get(rng.gen_range(0..5)).unwrap();
                 b[i..i + 4].copy_from_slice(&v.to_be_bytes());
             }
             _ => {}
         }
     }
     let (r, largest) = measured(|| decode_any(&b));
-    assert!(
-        largest <= justified(b.len()),
-        "allocated {largest} for {} bytes",
-        b.len()
-    );
+    assert!(largest <= justified(b.len()), "allocated {largest} for {} bytes", b.len());
     if let Ok((name, json)) = r {
         let again = encode_json(name, &json);
-        let (name2, json2) = decode_any(&again)
-            .unwrap_or_else(|e| panic!("{name}: re-encoded value does not decode: {e}"));
+        let (name2, json2) =
+            decode_any(&again).unwrap_or_else(|e| panic!("{name}: re-encoded value does not decode: {e}"));
         assert_eq!(name2, name);
         assert_eq!(json2, json);
         assert_eq!(encode_json(name, &json2), again);
@@ -440,10 +342,8 @@ fn mutate_and_check(rng: &mut ChaCha8Rng, base: &[u8]) -> bool {
 
 #[test]
 fn seeded_random_mutations_never_panic() {
-    let iters: u64 = std::env::var("CDSP_LCM_STRESS_ITERS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(20_000);
+    let iters: u64 =
+        std::env::var("CDSP_LCM_STRESS_ITERS").ok().and_then(|s| s.parse().ok()).unwrap_or(20_000);
     let bases = samples();
     let mut rng = ChaCha8Rng::seed_from_u64(0x5eed);
     let mut decoded = 0u64;
@@ -452,10 +352,7 @@ fn seeded_random_mutations_never_panic() {
         decoded += mutate_and_check(&mut rng, base) as u64;
     }
     // the mutations must also reach the success path (e.g. a flipped float or string byte)
-    assert!(
-        decoded * 50 > iters,
-        "only {decoded} of {iters} mutated messages decoded"
-    );
+    assert!(decoded * 50 > iters, "only {decoded} of {iters} mutated messages decoded");
     eprintln!("{decoded} of {iters} mutated messages still decoded (and round-tripped)");
 }
 

@@ -46,27 +46,14 @@ fn rust_publishes_python_receives_equal_values() {
     let ppath = python_types();
     let mut child = Command::new(python())
         .arg(crosscheck_script())
-        .args([
-            "subscribe",
-            &url,
-            ppath.path().to_str().unwrap(),
-            "RUST_.*",
-            &cases.len().to_string(),
-            "20",
-        ])
+        .args(["subscribe", &url, ppath.path().to_str().unwrap(), "RUST_.*", &cases.len().to_string(), "20"])
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()
         .expect("start the Python subscriber");
     let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    let ready = lines
-        .next()
-        .expect("Python subscriber said nothing")
-        .unwrap();
-    assert_eq!(
-        ready, r#"{"ready": true}"#,
-        "Python subscriber did not start: {ready}"
-    );
+    let ready = lines.next().expect("Python subscriber said nothing").unwrap();
+    assert_eq!(ready, r#"{"ready": true}"#, "Python subscriber did not start: {ready}");
 
     let lcm = Lcm::new(&url).unwrap_or_else(|e| panic!("{e}"));
     for (channel, name, value) in &cases {
@@ -76,24 +63,16 @@ fn rust_publishes_python_receives_equal_values() {
     let mut got: BTreeMap<String, Value> = BTreeMap::new();
     for line in lines {
         let v: Value = serde_json::from_str(&line.unwrap()).unwrap();
-        assert!(
-            v.get("timeout").is_none(),
-            "Python subscriber timed out: {v}"
-        );
+        assert!(v.get("timeout").is_none(), "Python subscriber timed out: {v}");
         assert!(v["error"].is_null(), "Python could not decode: {v}");
         got.insert(v["channel"].as_str().unwrap().to_string(), v);
     }
     let status = child.wait().unwrap();
     assert!(status.success(), "Python subscriber exited with {status}");
     for (channel, name, value) in &cases {
-        let v = got
-            .get(channel)
-            .unwrap_or_else(|| panic!("Python did not receive {channel}"));
+        let v = got.get(channel).unwrap_or_else(|| panic!("Python did not receive {channel}"));
         assert_eq!(v["type"], json!(name), "{channel}");
-        assert_eq!(
-            &v["value"], value,
-            "{channel}: Python received other values"
-        );
+        assert_eq!(&v["value"], value, "{channel}: Python received other values");
     }
 }
 
@@ -104,26 +83,17 @@ fn python_publishes_rust_receives_equal_values() {
     let ppath = python_types();
     let dir = tempfile::tempdir().unwrap();
     let cases_path = dir.path().join("cases.json");
-    let list: Vec<Value> = cases
-        .iter()
-        .map(|(c, n, v)| json!({"channel": c, "type": n, "value": v}))
-        .collect();
+    let list: Vec<Value> =
+        cases.iter().map(|(c, n, v)| json!({"channel": c, "type": n, "value": v})).collect();
     std::fs::write(&cases_path, serde_json::to_string(&list).unwrap()).unwrap();
 
     let lcm = Lcm::new(&url).unwrap_or_else(|e| panic!("{e}"));
     let received: Arc<Mutex<Vec<ReceivedMessage>>> = Arc::default();
     let sink = received.clone();
-    lcm.subscribe_pattern("PY_.*", move |m| sink.lock().unwrap().push(m.clone()))
-        .unwrap();
+    lcm.subscribe_pattern("PY_.*", move |m| sink.lock().unwrap().push(m.clone())).unwrap();
     let mut child = Command::new(python())
         .arg(crosscheck_script())
-        .args([
-            "publish",
-            &url,
-            ppath.path().to_str().unwrap(),
-            cases_path.to_str().unwrap(),
-            "0.3",
-        ])
+        .args(["publish", &url, ppath.path().to_str().unwrap(), cases_path.to_str().unwrap(), "0.3"])
         .stdout(Stdio::null())
         .spawn()
         .expect("start the Python publisher");
@@ -133,19 +103,9 @@ fn python_publishes_rust_receives_equal_values() {
     }
     let status = child.wait().unwrap();
     assert!(status.success(), "Python publisher exited with {status}");
-    let got: BTreeMap<String, Vec<u8>> = received
-        .lock()
-        .unwrap()
-        .iter()
-        .map(|m| (m.channel.clone(), m.data.clone()))
-        .collect();
-    assert_eq!(
-        got.len(),
-        cases.len(),
-        "received {} of {} messages",
-        got.len(),
-        cases.len()
-    );
+    let got: BTreeMap<String, Vec<u8>> =
+        received.lock().unwrap().iter().map(|m| (m.channel.clone(), m.data.clone())).collect();
+    assert_eq!(got.len(), cases.len(), "received {} of {} messages", got.len(), cases.len());
     for (channel, name, value) in &cases {
         let data = &got[channel];
         let (n, v) = decode_any(data).unwrap_or_else(|e| panic!("{channel}: {e}"));

@@ -12,10 +12,10 @@ use nodes::lcm::Lcm;
 use nodes::runtime::lockstep::{run_follower_host, AckPath, FollowerHooks};
 use nodes::runtime::NodeHost;
 use nodes::runtime::{Context, Node};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::{Arc, Mutex};
 use std::collections::BTreeMap;
 use std::process::{Command, Stdio};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 struct Recorder(Arc<Mutex<BTreeMap<String, Vec<Vec<u8>>>>>);
@@ -56,7 +56,10 @@ fn session(port: u16, ack_port: Option<u16>) -> (BTreeMap<String, Vec<Vec<u8>>>,
     let rec = {
         let (g, l) = (got.clone(), lcm.clone());
         let host = NodeHost::new(Recorder(g), 0);
-        std::thread::spawn(move || run_follower_host(host, l, &acks, &FollowerHooks::default(), Arc::new(AtomicBool::new(false))).unwrap())
+        std::thread::spawn(move || {
+            run_follower_host(host, l, &acks, &FollowerHooks::default(), Arc::new(AtomicBool::new(false)))
+                .unwrap()
+        })
     };
     let exe = env!("CARGO_BIN_EXE_lockstep_peer");
     let peer = |args: &[&str]| {
@@ -69,7 +72,10 @@ fn session(port: u16, ack_port: Option<u16>) -> (BTreeMap<String, Vec<Vec<u8>>>,
     let status = peer(&["master", &url, "300", "a", "b", "recorder"]).status().unwrap();
     assert!(status.success(), "master failed");
     for mut f in [fa, fb] {
-        assert!(wait_until(Duration::from_secs(5), || matches!(f.0.try_wait(), Ok(Some(_)))), "followers end with the session");
+        assert!(
+            wait_until(Duration::from_secs(5), || matches!(f.0.try_wait(), Ok(Some(_)))),
+            "followers end with the session"
+        );
     }
     let stats = rec.join().unwrap();
     assert_eq!(stats.errors, 0);
@@ -104,7 +110,11 @@ fn assert_identical(a: &BTreeMap<String, Vec<Vec<u8>>>, b: &BTreeMap<String, Vec
         let mut m = m.clone();
         m.remove("SIM_ACK");
         if let Some(v) = m.get_mut("SIM_CLOCK") {
-            v.retain(|d| <lcmtypes::cdsp::SimClock as lcmtypes::LcmMessage>::decode(d).map(|c| c.tick >= 0).unwrap_or(false));
+            v.retain(|d| {
+                <lcmtypes::cdsp::SimClock as lcmtypes::LcmMessage>::decode(d)
+                    .map(|c| c.tick >= 0)
+                    .unwrap_or(false)
+            });
         }
         m
     };

@@ -79,14 +79,20 @@ fn lcm_logplayer_plays_a_log_rust_wrote() {
     {
         let mut w = EventLog::create(&path).unwrap();
         for (i, (ch, data)) in sent.iter().enumerate() {
-            w.write(&LogEvent { eventnum: 0, timestamp: 1_000_000 + 1_000 * i as i64, channel: ch.clone(), data: data.clone() })
-                .unwrap();
+            w.write(&LogEvent {
+                eventnum: 0,
+                timestamp: 1_000_000 + 1_000 * i as i64,
+                channel: ch.clone(),
+                data: data.clone(),
+            })
+            .unwrap();
         }
     }
     let lcm = Arc::new(Lcm::new(&url).unwrap());
     let got = Arc::new(Mutex::new(Vec::new()));
     let g = got.clone();
-    lcm.subscribe_pattern(".*", move |m| g.lock().unwrap().push((m.channel.clone(), m.data.clone()))).unwrap();
+    lcm.subscribe_pattern(".*", move |m| g.lock().unwrap().push((m.channel.clone(), m.data.clone())))
+        .unwrap();
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let (l2, s2) = (lcm.clone(), stop.clone());
     let handler = std::thread::spawn(move || {
@@ -94,7 +100,11 @@ fn lcm_logplayer_plays_a_log_rust_wrote() {
             l2.handle_timeout(Duration::from_millis(20)).unwrap();
         }
     });
-    let status = Command::new("lcm-logplayer").arg(format!("--lcm-url={url}")).arg(&path).status().expect("lcm-logplayer");
+    let status = Command::new("lcm-logplayer")
+        .arg(format!("--lcm-url={url}"))
+        .arg(&path)
+        .status()
+        .expect("lcm-logplayer");
     assert!(status.success());
     assert!(wait_until(Duration::from_secs(5), || got.lock().unwrap().len() >= sent.len()));
     stop.store(true, std::sync::atomic::Ordering::Relaxed);

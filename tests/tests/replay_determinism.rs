@@ -90,7 +90,8 @@ fn live_record_then_replay_is_byte_identical_twice() {
             std::thread::sleep(Duration::from_millis(7));
         }
     });
-    let stats = run_live(Smoother { acc: 1, seq: 0, received: 0 }, &opts, Arc::new(AtomicBool::new(false))).unwrap();
+    let stats =
+        run_live(Smoother { acc: 1, seq: 0, received: 0 }, &opts, Arc::new(AtomicBool::new(false))).unwrap();
     publisher.join().unwrap();
     assert_eq!(stats.received, 41, "all 40 ticks and the malformed message were delivered");
     assert_eq!(stats.errors, 1);
@@ -99,7 +100,8 @@ fn live_record_then_replay_is_byte_identical_twice() {
     assert!(live.iter().filter(|o| o.channel == "DET_OUT").count() == 40);
     assert!(live.iter().filter(|o| o.channel == "DET_HB").count() >= 20, "timers ran for ~600 ms");
     for _ in 0..2 {
-        let run = replay_log(Smoother { acc: 1, seq: 0, received: 0 }, &inputs, 99, ReplayMode::Live).unwrap();
+        let run =
+            replay_log(Smoother { acc: 1, seq: 0, received: 0 }, &inputs, 99, ReplayMode::Live).unwrap();
         assert_eq!(run.outputs, live, "replay must publish exactly what the live run published");
         assert_eq!(run.stats.errors, 1);
     }

@@ -37,7 +37,11 @@ fn main() -> anyhow::Result<()> {
     cfg.emulator.seed = a.noise_seed;
     cfg.emulator.position_noise_std = a.noise_rad;
     let node = BaxterDriver::new(cfg)?;
-    let opts = a.common.shell(Mode::Master { followers: a.followers.clone(), max_ticks: a.max_ticks, realtime: a.realtime });
+    let opts = a.common.shell(Mode::Master {
+        followers: a.followers.clone(),
+        max_ticks: a.max_ticks,
+        realtime: a.realtime,
+    });
     nodes::shell::run(node, &opts).map_err(anyhow::Error::msg)?;
     Ok(())
 }

@@ -41,7 +41,15 @@ pub const MIN_SAMPLES: usize = 20;
 impl DemoLogger {
     /// A logger for `arm`, persisting into `dir` (None: publish only).
     pub fn new(arm: Arm, dir: Option<PathBuf>) -> Result<Self, robot::RobotError> {
-        Ok(Self { arm, model: Baxter::new()?.arm(arm).clone(), dir, rec: None, saved: 0, dropped: 0, last_note: String::new() })
+        Ok(Self {
+            arm,
+            model: Baxter::new()?.arm(arm).clone(),
+            dir,
+            rec: None,
+            saved: 0,
+            dropped: 0,
+            last_note: String::new(),
+        })
     }
 
     fn drop_recording(&mut self, why: &str) {
@@ -54,7 +62,8 @@ impl DemoLogger {
 
     fn finish(&mut self, ctx: &mut Context<'_>) -> Result<(), String> {
         let rec = self.rec.take().ok_or("STOP without a recording in progress")?;
-        let msg = build_demonstration(&self.model, self.arm, &rec.task, rec.demo_id, &rec.samples, ctx.now())?;
+        let msg =
+            build_demonstration(&self.model, self.arm, &rec.task, rec.demo_id, &rec.samples, ctx.now())?;
         if let Some(dir) = &self.dir {
             persist(dir, &msg).map_err(|e| format!("demo {} of {} NOT saved: {e}", rec.demo_id, rec.task))?;
         }
@@ -86,9 +95,12 @@ pub fn load_all(dir: &Path, task: &str) -> Result<Vec<cdsp::Demonstration>, Stri
     };
     for e in entries.flatten() {
         let p = e.path();
-        if p.extension().is_some_and(|x| x == "json") && !p.file_name().unwrap().to_string_lossy().starts_with('.') {
+        if p.extension().is_some_and(|x| x == "json")
+            && !p.file_name().unwrap().to_string_lossy().starts_with('.')
+        {
             let text = std::fs::read_to_string(&p).map_err(|e| format!("{}: {e}", p.display()))?;
-            let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", p.display()))?;
+            let v: serde_json::Value =
+                serde_json::from_str(&text).map_err(|e| format!("{}: {e}", p.display()))?;
             out.push(cdsp::Demonstration::from_json(&v).map_err(|e| format!("{}: {e}", p.display()))?);
         }
     }
@@ -125,13 +137,17 @@ pub fn build_demonstration(
     if samples.len() < MIN_SAMPLES {
         return Err(format!("demo {demo_id} of {task}: only {} samples (need {MIN_SAMPLES})", samples.len()));
     }
-    let poses: Vec<robot::Pose> = samples.iter().map(|(_, q)| model.fk(q)).collect::<Result<_, _>>().map_err(|e| e.to_string())?;
+    let poses: Vec<robot::Pose> =
+        samples.iter().map(|(_, q)| model.fk(q)).collect::<Result<_, _>>().map_err(|e| e.to_string())?;
     // Trim the still start (before the hand moved 1 mm) and the still end (after it came within
     // 0.5 mm of where it stopped): a still point away from the goal would teach a fixed point.
     let first = poses[0].position;
     let last = poses[poses.len() - 1].position;
     let s = poses.iter().position(|p| (p.position - first).norm() > 1e-3).unwrap_or(0).saturating_sub(1);
-    let e = poses.iter().rposition(|p| (p.position - last).norm() > 5e-4).map_or(poses.len() - 1, |i| (i + 1).min(poses.len() - 1));
+    let e = poses
+        .iter()
+        .rposition(|p| (p.position - last).norm() > 5e-4)
+        .map_or(poses.len() - 1, |i| (i + 1).min(poses.len() - 1));
     if e <= s + MIN_SAMPLES {
         return Err(format!("demo {demo_id} of {task}: the arm barely moved"));
     }
@@ -179,7 +195,10 @@ impl Node for DemoLogger {
         vec![ch::DEMO_CONTROL.into(), ch::JOINT_STATE.into()]
     }
     fn status(&self) -> String {
-        let rec = self.rec.as_ref().map_or("idle".to_string(), |r| format!("recording demo {} of {}", r.demo_id, r.task));
+        let rec = self
+            .rec
+            .as_ref()
+            .map_or("idle".to_string(), |r| format!("recording demo {} of {}", r.demo_id, r.task));
         format!("{rec}; saved {} dropped {}; {}", self.saved, self.dropped, self.last_note)
     }
     fn on_message(&mut self, ctx: &mut Context<'_>, channel: &str, data: &[u8]) -> Result<(), String> {
@@ -190,7 +209,11 @@ impl Node for DemoLogger {
                     if m.arm != self.arm.name() {
                         return Ok(());
                     }
-                    let q: JointVector = m.position.as_slice().try_into().map_err(|_| format!("joint state with {} joints", m.position.len()))?;
+                    let q: JointVector = m
+                        .position
+                        .as_slice()
+                        .try_into()
+                        .map_err(|_| format!("joint state with {} joints", m.position.len()))?;
                     if q.iter().any(|x| !x.is_finite()) {
                         return Err("joint state with non-finite angles".into());
                     }
@@ -203,7 +226,11 @@ impl Node for DemoLogger {
                 match m.action {
                     cdsp::DemoControl::START => {
                         if m.arm != self.arm.name() {
-                            return Err(format!("demo for arm {:?}, this logger records the {} arm", m.arm, self.arm.name()));
+                            return Err(format!(
+                                "demo for arm {:?}, this logger records the {} arm",
+                                m.arm,
+                                self.arm.name()
+                            ));
                         }
                         if m.task.is_empty() {
                             return Err("demo START without a task name".into());
@@ -231,12 +258,23 @@ mod tests {
     use crate::runtime::NodeHost;
 
     fn control(action: i32, id: i64) -> Vec<u8> {
-        cdsp::DemoControl { utime: 0, task: "t".into(), arm: "left".into(), action, demo_id: id }.encode().unwrap()
-    }
-    fn state(t: i64, q: JointVector) -> Vec<u8> {
-        cdsp::JointState { utime: t, arm: "left".into(), num_joints: 7, name: vec![String::new(); 7], position: q.to_vec(), velocity: vec![0.0; 7], effort: vec![0.0; 7], ..Default::default() }
+        cdsp::DemoControl { utime: 0, task: "t".into(), arm: "left".into(), action, demo_id: id }
             .encode()
             .unwrap()
+    }
+    fn state(t: i64, q: JointVector) -> Vec<u8> {
+        cdsp::JointState {
+            utime: t,
+            arm: "left".into(),
+            num_joints: 7,
+            name: vec![String::new(); 7],
+            position: q.to_vec(),
+            velocity: vec![0.0; 7],
+            effort: vec![0.0; 7],
+            ..Default::default()
+        }
+        .encode()
+        .unwrap()
     }
 
     #[test]

@@ -90,11 +90,38 @@ pub struct TaskReport {
 }
 
 enum Step {
-    MoveTo { target: JointVector, deadline: i64, started: bool },
-    Demo { task: usize, id: i64, path: Vec<(f64, Pose)>, t0: Option<i64> },
-    Settle { until: i64, then_stop: Option<(usize, i64)> },
-    Train { task: usize, sent: bool, deadline: i64 },
-    Trial { task: usize, idx: usize, target: Pose, start: Pose, t0: Option<i64>, limit_hit: bool, pushed: bool, moved: bool, closest: f64, detour: f64 },
+    MoveTo {
+        target: JointVector,
+        deadline: i64,
+        started: bool,
+    },
+    Demo {
+        task: usize,
+        id: i64,
+        path: Vec<(f64, Pose)>,
+        t0: Option<i64>,
+    },
+    Settle {
+        until: i64,
+        then_stop: Option<(usize, i64)>,
+    },
+    Train {
+        task: usize,
+        sent: bool,
+        deadline: i64,
+    },
+    Trial {
+        task: usize,
+        idx: usize,
+        target: Pose,
+        start: Pose,
+        t0: Option<i64>,
+        limit_hit: bool,
+        pushed: bool,
+        moved: bool,
+        closest: f64,
+        detour: f64,
+    },
     Finish,
 }
 
@@ -130,12 +157,21 @@ impl Demonstrator {
     pub fn new(cfg: SessionConfig) -> Result<Self, String> {
         let mut ts = Vec::new();
         for n in &cfg.tasks {
-            ts.push(tasks::by_name(n).ok_or_else(|| format!("unknown task {n:?}; tasks are: {}", tasks::names()))?);
+            ts.push(
+                tasks::by_name(n)
+                    .ok_or_else(|| format!("unknown task {n:?}; tasks are: {}", tasks::names()))?,
+            );
         }
         let model = Baxter::new().map_err(|e| e.to_string())?.arm(Arm::Left).clone();
         let reports = ts
             .iter()
-            .map(|t| TaskReport { name: t.name.into(), demos: 0, model_hash: String::new(), training_message: String::new(), results: vec![] })
+            .map(|t| TaskReport {
+                name: t.name.into(),
+                demos: 0,
+                model_hash: String::new(),
+                training_message: String::new(),
+                results: vec![],
+            })
             .collect();
         Ok(Self {
             cfg,
@@ -166,7 +202,15 @@ impl Demonstrator {
     }
 
     fn ik(&self, p: &Pose, seed: Option<&JointVector>) -> Option<JointVector> {
-        self.model.ik_global(&IkTarget::Pose(*p), seed.map(|s| &s[..]), &mut AttemptBudget::new(60), &IkOptions { limit_margin: 0.05, ..IkOptions::default() }).ok().map(|s| s.q)
+        self.model
+            .ik_global(
+                &IkTarget::Pose(*p),
+                seed.map(|s| &s[..]),
+                &mut AttemptBudget::new(60),
+                &IkOptions { limit_margin: 0.05, ..IkOptions::default() },
+            )
+            .ok()
+            .map(|s| s.q)
     }
 
     /// A random pose around `center` that the arm can reach (IK from the neutral pose).
@@ -193,10 +237,22 @@ impl Demonstrator {
             }
             self.steps.push_back(Step::Train { task: ti, sent: false, deadline: far });
             for j in 0..self.cfg.trials {
-                let (start, q) = self.reachable(ctx, &task.start, (task.start_spread.0 * 1.5, task.start_spread.1 * 1.5));
+                let (start, q) =
+                    self.reachable(ctx, &task.start, (task.start_spread.0 * 1.5, task.start_spread.1 * 1.5));
                 let (target, _) = self.reachable(ctx, &task.goal, task.target_spread);
                 self.steps.push_back(Step::MoveTo { target: q, deadline: far, started: false });
-                self.steps.push_back(Step::Trial { task: ti, idx: j, target, start, t0: None, limit_hit: false, pushed: false, moved: false, closest: f64::INFINITY, detour: 0.0 });
+                self.steps.push_back(Step::Trial {
+                    task: ti,
+                    idx: j,
+                    target,
+                    start,
+                    t0: None,
+                    limit_hit: false,
+                    pushed: false,
+                    moved: false,
+                    closest: f64::INFINITY,
+                    detour: 0.0,
+                });
             }
         }
         self.steps.push_back(Step::Finish);
@@ -210,17 +266,39 @@ impl Demonstrator {
     }
 
     fn guide(ctx: &mut Context<'_>, active: bool, p: &Pose) {
-        let g = cdsp::TeachGuide { utime: ctx.now(), arm: "left".into(), active, position: p.xyz(), orientation: p.wxyz(), stiffness: 6.0 };
+        let g = cdsp::TeachGuide {
+            utime: ctx.now(),
+            arm: "left".into(),
+            active,
+            position: p.xyz(),
+            orientation: p.wxyz(),
+            stiffness: 6.0,
+        };
         Self::publish(ctx, ch::TEACH_GUIDE, &g);
     }
 
     fn control(ctx: &mut Context<'_>, task: &str, action: i32, id: i64) {
-        let c = cdsp::DemoControl { utime: ctx.now(), task: task.into(), arm: "left".into(), action, demo_id: id };
+        let c = cdsp::DemoControl {
+            utime: ctx.now(),
+            task: task.into(),
+            arm: "left".into(),
+            action,
+            demo_id: id,
+        };
         Self::publish(ctx, ch::DEMO_CONTROL, &c);
     }
 
     fn plan_request(ctx: &mut Context<'_>, id: i64, task: &str, goal: &Pose) {
-        let r = cdsp::PlanRequest { utime: ctx.now(), plan_id: id, task: task.into(), arm: "left".into(), goal_position: goal.xyz(), goal_orientation: goal.wxyz(), has_start: false, ..Default::default() };
+        let r = cdsp::PlanRequest {
+            utime: ctx.now(),
+            plan_id: id,
+            task: task.into(),
+            arm: "left".into(),
+            goal_position: goal.xyz(),
+            goal_orientation: goal.wxyz(),
+            has_start: false,
+            ..Default::default()
+        };
         Self::publish(ctx, ch::PLAN_REQUEST, &r);
     }
 
@@ -231,7 +309,8 @@ impl Demonstrator {
             std::fs::create_dir_all(d).map_err(|e| format!("{}: {e}", d.display()))?;
         }
         let tmp = path.with_extension("json.tmp");
-        std::fs::write(&tmp, serde_json::to_string_pretty(&v).expect("report serialises")).map_err(|e| format!("{}: {e}", tmp.display()))?;
+        std::fs::write(&tmp, serde_json::to_string_pretty(&v).expect("report serialises"))
+            .map_err(|e| format!("{}: {e}", tmp.display()))?;
         std::fs::rename(&tmp, path).map_err(|e| format!("{}: {e}", path.display()))
     }
 
@@ -254,7 +333,15 @@ impl Demonstrator {
                     }
                     return true;
                 }
-                let c = cdsp::JointCommand { utime: now, arm: "left".into(), mode: cdsp::JointCommand::POSITION, num_joints: 7, names: Arm::Left.joint_names().to_vec(), command: target.to_vec(), speed_ratio: 0.8 };
+                let c = cdsp::JointCommand {
+                    utime: now,
+                    arm: "left".into(),
+                    mode: cdsp::JointCommand::POSITION,
+                    num_joints: 7,
+                    names: Arm::Left.joint_names().to_vec(),
+                    command: target.to_vec(),
+                    speed_ratio: 0.8,
+                };
                 Self::publish(ctx, ch::JOINT_COMMAND, &c);
                 false
             }
@@ -292,7 +379,13 @@ impl Demonstrator {
                     *sent = true;
                     *deadline = now + 600_000_000;
                     self.train_status = None;
-                    let r = cdsp::TrainRequest { utime: now, request_id: *task as i64 + 1, task: name.into(), seed: self.cfg.seed as i64, ..Default::default() };
+                    let r = cdsp::TrainRequest {
+                        utime: now,
+                        request_id: *task as i64 + 1,
+                        task: name.into(),
+                        seed: self.cfg.seed as i64,
+                        ..Default::default()
+                    };
                     Self::publish(ctx, ch::TRAIN_REQUEST, &r);
                     return false;
                 }
@@ -311,7 +404,18 @@ impl Demonstrator {
                         self.steps.pop_front();
                         while let Some(Step::MoveTo { .. }) | Some(Step::Trial { .. }) = self.steps.front() {
                             if let Some(Step::Trial { idx, target, start, .. }) = self.steps.pop_front() {
-                                self.reports[ti].results.push(TrialResult { trial: idx, success: false, final_pos_err_mm: f64::NAN, final_ori_err_deg: f64::NAN, time_to_converge_s: f64::NAN, joint_limit_hit: false, max_detour_mm: f64::NAN, reason: msg.clone(), start: pose7(&start), target: pose7(&target) });
+                                self.reports[ti].results.push(TrialResult {
+                                    trial: idx,
+                                    success: false,
+                                    final_pos_err_mm: f64::NAN,
+                                    final_ori_err_deg: f64::NAN,
+                                    time_to_converge_s: f64::NAN,
+                                    joint_limit_hit: false,
+                                    max_detour_mm: f64::NAN,
+                                    reason: msg.clone(),
+                                    start: pose7(&start),
+                                    target: pose7(&target),
+                                });
                             }
                         }
                         self.steps.push_front(Step::Settle { until: 0, then_stop: None });
@@ -335,7 +439,15 @@ impl Demonstrator {
                 if let Some((at, delta)) = self.cfg.push {
                     if !*pushed && t >= at {
                         *pushed = true;
-                        let c = cdsp::JointCommand { utime: now, arm: "left".into(), mode: 0, num_joints: 7, names: Arm::Left.joint_names().to_vec(), command: delta.to_vec(), speed_ratio: 0.0 };
+                        let c = cdsp::JointCommand {
+                            utime: now,
+                            arm: "left".into(),
+                            mode: 0,
+                            num_joints: 7,
+                            names: Arm::Left.joint_names().to_vec(),
+                            command: delta.to_vec(),
+                            speed_ratio: 0.0,
+                        };
                         Self::publish(ctx, ch::PERTURB, &c);
                     }
                 }
@@ -353,16 +465,29 @@ impl Demonstrator {
                 *closest = closest.min(d);
                 *detour = detour.max(d - *closest);
                 let finished = match &self.plan_status {
-                    Some(s) if s.plan_id == self.next_plan_id && s.state == cdsp::PlanStatus::CONVERGED => Some(String::new()),
-                    Some(s) if s.plan_id == self.next_plan_id && s.state == cdsp::PlanStatus::FAILED => Some(format!("generator: {}", s.message)),
-                    _ if t > self.cfg.trial_timeout_s => Some(format!("no convergence report within {} s", self.cfg.trial_timeout_s)),
+                    Some(s) if s.plan_id == self.next_plan_id && s.state == cdsp::PlanStatus::CONVERGED => {
+                        Some(String::new())
+                    }
+                    Some(s) if s.plan_id == self.next_plan_id && s.state == cdsp::PlanStatus::FAILED => {
+                        Some(format!("generator: {}", s.message))
+                    }
+                    _ if t > self.cfg.trial_timeout_s => {
+                        Some(format!("no convergence report within {} s", self.cfg.trial_timeout_s))
+                    }
                     _ => None,
                 };
                 let Some(mut reason) = finished else { return false };
                 let (pe, oe) = pose.distance(target);
-                let ok = reason.is_empty() && pe <= self.cfg.success_tol.0 && oe <= self.cfg.success_tol.1 && !*limit_hit;
+                let ok = reason.is_empty()
+                    && pe <= self.cfg.success_tol.0
+                    && oe <= self.cfg.success_tol.1
+                    && !*limit_hit;
                 if reason.is_empty() && !ok {
-                    reason = if *limit_hit { "joint limit hit".into() } else { format!("final error {:.2} mm / {:.2} deg over tolerance", pe * 1e3, oe.to_degrees()) };
+                    reason = if *limit_hit {
+                        "joint limit hit".into()
+                    } else {
+                        format!("final error {:.2} mm / {:.2} deg over tolerance", pe * 1e3, oe.to_degrees())
+                    };
                 }
                 self.reports[*task].results.push(TrialResult {
                     trial: *idx,
@@ -397,7 +522,10 @@ impl Node for Demonstrator {
         "demonstrator"
     }
     fn subscriptions(&self) -> Vec<String> {
-        [ch::JOINT_STATE, ch::ENDPOINT_STATE, ch::TRAIN_STATUS, ch::PLAN_STATUS, ch::DEMONSTRATION].iter().map(|s| s.to_string()).collect()
+        [ch::JOINT_STATE, ch::ENDPOINT_STATE, ch::TRAIN_STATUS, ch::PLAN_STATUS, ch::DEMONSTRATION]
+            .iter()
+            .map(|s| s.to_string())
+            .collect()
     }
     fn timers(&self) -> Vec<(TimerId, i64)> {
         vec![(TICK, TICK_US)]
@@ -405,7 +533,10 @@ impl Node for Demonstrator {
     fn status(&self) -> String {
         let left = self.steps.len();
         let done: usize = self.reports.iter().map(|r| r.results.len()).sum();
-        format!("{left} steps left; {} demos recorded; {done} trials done; {}", self.demos_received, self.note)
+        format!(
+            "{left} steps left; {} demos recorded; {done} trials done; {}",
+            self.demos_received, self.note
+        )
     }
     fn on_message(&mut self, _ctx: &mut Context<'_>, channel: &str, data: &[u8]) -> Result<(), String> {
         match channel {
@@ -420,7 +551,9 @@ impl Node for Demonstrator {
                 let m = cdsp::EndpointState::decode(data).map_err(|e| e.to_string())?;
                 self.pose = Pose::from_slices(&m.position, &m.orientation).ok();
             }
-            ch::TRAIN_STATUS => self.train_status = Some(cdsp::TrainStatus::decode(data).map_err(|e| e.to_string())?),
+            ch::TRAIN_STATUS => {
+                self.train_status = Some(cdsp::TrainStatus::decode(data).map_err(|e| e.to_string())?)
+            }
             ch::PLAN_STATUS => {
                 let s = cdsp::PlanStatus::decode(data).map_err(|e| e.to_string())?;
                 if s.state != cdsp::PlanStatus::RUNNING {
@@ -466,7 +599,11 @@ fn mean(v: impl Iterator<Item = f64>) -> f64 {
 pub fn summarize(t: &TaskReport) -> serde_json::Value {
     let r = &t.results;
     let max = |f: fn(&TrialResult) -> f64| r.iter().map(f).filter(|x| x.is_finite()).fold(f64::NAN, f64::max);
-    let failed: Vec<serde_json::Value> = r.iter().filter(|x| !x.success).map(|x| serde_json::json!({"trial": x.trial, "reason": x.reason})).collect();
+    let failed: Vec<serde_json::Value> = r
+        .iter()
+        .filter(|x| !x.success)
+        .map(|x| serde_json::json!({"trial": x.trial, "reason": x.reason}))
+        .collect();
     serde_json::json!({
         "name": t.name,
         "demos": t.demos,

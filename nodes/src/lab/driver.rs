@@ -24,7 +24,10 @@ use crate::runtime::{Context, Node, TimerId};
 use lcmtypes::cdsp;
 use lcmtypes::LcmMessage;
 use nalgebra::Vector3;
-use robot::{Arm, ArmModel, AttemptBudget, Baxter, Emulator, EmulatorConfig, IkOptions, IkTarget, JointMode, JointVector, Pose, TeachTarget};
+use robot::{
+    Arm, ArmModel, AttemptBudget, Baxter, Emulator, EmulatorConfig, IkOptions, IkTarget, JointMode,
+    JointVector, Pose, TeachTarget,
+};
 
 /// Baxter's neutral pose (s0, s1, e0, e1, w0, w1, w2).
 pub const NEUTRAL: JointVector = [0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0];
@@ -103,7 +106,12 @@ impl BaxterDriver {
             // 0.02 rad inside the limits: following a trajectory must never touch a hard limit.
             // Tolerances far below the command increments: with 1e-5 a set-point that moves less
             // than that per command would return the previous solution and stall near the goal.
-            ik_opts: IkOptions { limit_margin: 0.02, tol_position: 1e-8, tol_rotation: 1e-8, ..IkOptions::default() },
+            ik_opts: IkOptions {
+                limit_margin: 0.02,
+                tol_position: 1e-8,
+                tol_rotation: 1e-8,
+                ..IkOptions::default()
+            },
         })
     }
 
@@ -154,7 +162,10 @@ impl BaxterDriver {
             effort: s.effort.to_vec(),
         };
         ctx.publish_raw(ch::JOINT_STATE, js.encode().expect("joint state encodes"));
-        let pose = self.model.fk(&s.position).unwrap_or(Pose { position: Vector3::zeros(), orientation: Default::default() });
+        let pose = self
+            .model
+            .fk(&s.position)
+            .unwrap_or(Pose { position: Vector3::zeros(), orientation: Default::default() });
         // Twist from the Jacobian and the measured joint velocities (base frame).
         let jac = self.model.jacobian(&s.position).ok();
         let (lin, ang) = match jac {
@@ -204,7 +215,9 @@ impl BaxterDriver {
             global(&current_q)
         } else {
             let seed = self.ik_seed.unwrap_or(current_q);
-            self.model.ik_tracking(&IkTarget::Pose(target), &seed, &self.ik_opts).or_else(|_| global(&current_q))
+            self.model
+                .ik_tracking(&IkTarget::Pose(target), &seed, &self.ik_opts)
+                .or_else(|_| global(&current_q))
         };
         match ik {
             Ok(sol) => {
@@ -226,7 +239,9 @@ impl BaxterDriver {
             {
                 self.counters.ik_approximate += 1;
                 self.ik_seed = Some(best_q);
-                self.emu.command(&robot::JointCommand::raw_position_all(&best_q)).map_err(|e| e.to_string())?;
+                self.emu
+                    .command(&robot::JointCommand::raw_position_all(&best_q))
+                    .map_err(|e| e.to_string())?;
                 Ok(())
             }
             Err(e) => {
@@ -299,9 +314,15 @@ impl Node for BaxterDriver {
     }
     fn on_message(&mut self, ctx: &mut Context<'_>, channel: &str, data: &[u8]) -> Result<(), String> {
         match channel {
-            ch::POSE_COMMAND => self.on_pose_command(cdsp::PoseCommand::decode(data).map_err(|e| e.to_string())?),
-            ch::JOINT_COMMAND => self.on_joint_command(cdsp::JointCommand::decode(data).map_err(|e| e.to_string())?),
-            ch::TEACH_GUIDE => self.on_teach_guide(cdsp::TeachGuide::decode(data).map_err(|e| e.to_string())?),
+            ch::POSE_COMMAND => {
+                self.on_pose_command(cdsp::PoseCommand::decode(data).map_err(|e| e.to_string())?)
+            }
+            ch::JOINT_COMMAND => {
+                self.on_joint_command(cdsp::JointCommand::decode(data).map_err(|e| e.to_string())?)
+            }
+            ch::TEACH_GUIDE => {
+                self.on_teach_guide(cdsp::TeachGuide::decode(data).map_err(|e| e.to_string())?)
+            }
             ch::PERTURB => {
                 let m = cdsp::JointCommand::decode(data).map_err(|e| e.to_string())?;
                 self.check_arm(&m.arm)?;
@@ -350,14 +371,18 @@ mod tests {
     }
 
     fn last_endpoint(out: &[crate::runtime::Outgoing]) -> cdsp::EndpointState {
-        cdsp::EndpointState::decode(&out.iter().rev().find(|o| o.channel == ch::ENDPOINT_STATE).unwrap().data).unwrap()
+        cdsp::EndpointState::decode(&out.iter().rev().find(|o| o.channel == ch::ENDPOINT_STATE).unwrap().data)
+            .unwrap()
     }
 
     #[test]
     fn follows_a_held_pose_command_to_within_a_millimetre() {
         let d = BaxterDriver::new(DriverConfig::default()).unwrap();
         let start = d.model.fk(&NEUTRAL).unwrap();
-        let target = Pose { position: start.position + Vector3::new(0.03, -0.04, -0.05), orientation: start.orientation };
+        let target = Pose {
+            position: start.position + Vector3::new(0.03, -0.04, -0.05),
+            orientation: start.orientation,
+        };
         let mut h = NodeHost::new(d, 1);
         let mut out = Vec::new();
         for k in 0..300 {
@@ -375,7 +400,8 @@ mod tests {
     fn bad_commands_are_rejected_and_the_driver_keeps_running() {
         let mut h = NodeHost::new(BaxterDriver::new(DriverConfig::default()).unwrap(), 1);
         h.advance_to(0);
-        let mut bad = cdsp::PoseCommand { arm: "left".into(), orientation: [1.0, 0.0, 0.0, 0.0], ..Default::default() };
+        let mut bad =
+            cdsp::PoseCommand { arm: "left".into(), orientation: [1.0, 0.0, 0.0, 0.0], ..Default::default() };
         bad.position = [f64::NAN, 0.0, 0.0];
         h.deliver(1, ch::POSE_COMMAND, &bad.encode().unwrap());
         bad.position = [0.7, 0.5, 0.0];
@@ -408,7 +434,10 @@ mod tests {
     fn teaching_mode_lets_a_hand_pull_the_arm() {
         let d = BaxterDriver::new(DriverConfig::default()).unwrap();
         let start = d.model.fk(&NEUTRAL).unwrap();
-        let goal = Pose { position: start.position + Vector3::new(0.0, -0.08, -0.04), orientation: start.orientation };
+        let goal = Pose {
+            position: start.position + Vector3::new(0.0, -0.08, -0.04),
+            orientation: start.orientation,
+        };
         let mut h = NodeHost::new(d, 1);
         let guide = cdsp::TeachGuide {
             utime: 0,
@@ -423,7 +452,8 @@ mod tests {
             out = h.deliver(k * 10_000, ch::TEACH_GUIDE, &guide.encode().unwrap());
             out.extend(h.advance_to(k * 10_000));
         }
-        let js = cdsp::JointState::decode(&out.iter().find(|o| o.channel == ch::JOINT_STATE).unwrap().data).unwrap();
+        let js = cdsp::JointState::decode(&out.iter().find(|o| o.channel == ch::JOINT_STATE).unwrap().data)
+            .unwrap();
         assert_eq!(js.mode, cdsp::JointState::TEACH);
         let err = (Vector3::from(last_endpoint(&out).position) - goal.position).norm();
         assert!(err < 0.005, "teaching error {err}");

@@ -42,7 +42,15 @@ pub struct GeneratorConfig {
 
 impl Default for GeneratorConfig {
     fn default() -> Self {
-        Self { arm: "left".into(), horizon_s: 0.06, substeps: 6, tol: (1.0e-3, 1.0f64.to_radians()), settle_count: 20, timeout_s: 40.0, max_step: (0.04, 0.4) }
+        Self {
+            arm: "left".into(),
+            horizon_s: 0.06,
+            substeps: 6,
+            tol: (1.0e-3, 1.0f64.to_radians()),
+            settle_count: 20,
+            timeout_s: 40.0,
+            max_step: (0.04, 0.4),
+        }
     }
 }
 
@@ -69,9 +77,18 @@ pub struct PoseGenerator {
 }
 
 fn status_msg(p: &Plan, arm: &str, now: i64, state: i32, pe: f64, oe: f64, message: String) -> Vec<u8> {
-    cdsp::PlanStatus { utime: now, plan_id: p.id, task: p.task.clone(), arm: arm.into(), state, position_error: pe, orientation_error: oe, message }
-        .encode()
-        .expect("plan status encodes")
+    cdsp::PlanStatus {
+        utime: now,
+        plan_id: p.id,
+        task: p.task.clone(),
+        arm: arm.into(),
+        state,
+        position_error: pe,
+        orientation_error: oe,
+        message,
+    }
+    .encode()
+    .expect("plan status encodes")
 }
 
 impl PoseGenerator {
@@ -86,26 +103,45 @@ impl PoseGenerator {
     }
 
     fn fail_request(&self, ctx: &mut Context<'_>, r: &cdsp::PlanRequest, why: String) -> Result<(), String> {
-        let p = cdsp::PlanStatus { utime: ctx.now(), plan_id: r.plan_id, task: r.task.clone(), arm: r.arm.clone(), state: cdsp::PlanStatus::FAILED, message: why.clone(), ..Default::default() };
+        let p = cdsp::PlanStatus {
+            utime: ctx.now(),
+            plan_id: r.plan_id,
+            task: r.task.clone(),
+            arm: r.arm.clone(),
+            state: cdsp::PlanStatus::FAILED,
+            message: why.clone(),
+            ..Default::default()
+        };
         ctx.publish_raw(ch::PLAN_STATUS, p.encode().map_err(|e| e.to_string())?);
         Err(why)
     }
 
     fn on_plan_request(&mut self, ctx: &mut Context<'_>, r: cdsp::PlanRequest) -> Result<(), String> {
         if r.arm != self.cfg.arm {
-            return self.fail_request(ctx, &r, format!("plan for arm {:?}, this generator drives the {} arm", r.arm, self.cfg.arm));
+            return self.fail_request(
+                ctx,
+                &r,
+                format!("plan for arm {:?}, this generator drives the {} arm", r.arm, self.cfg.arm),
+            );
         }
         if !self.models.contains_key(&r.task) {
             let known: Vec<&String> = self.models.keys().collect();
-            return self.fail_request(ctx, &r, format!("no model for task {:?} (models: {known:?}); train it first", r.task));
+            return self.fail_request(
+                ctx,
+                &r,
+                format!("no model for task {:?} (models: {known:?}); train it first", r.task),
+            );
         }
-        let goal = vec3("goal position", &r.goal_position).and_then(|p| quat("goal orientation", &r.goal_orientation).map(|q| (p, q)));
+        let goal = vec3("goal position", &r.goal_position)
+            .and_then(|p| quat("goal orientation", &r.goal_orientation).map(|q| (p, q)));
         let (goal_p, goal_q) = match goal {
             Ok(g) => g,
             Err(e) => return self.fail_request(ctx, &r, e),
         };
         let start = if r.has_start {
-            match vec3("start position", &r.start_position).and_then(|p| quat("start orientation", &r.start_orientation).map(|q| (p, q))) {
+            match vec3("start position", &r.start_position)
+                .and_then(|p| quat("start orientation", &r.start_orientation).map(|q| (p, q)))
+            {
                 Ok((p, q)) => Some((p, Quat::from_nalgebra(&q))),
                 Err(e) => return self.fail_request(ctx, &r, e),
             }
@@ -114,7 +150,18 @@ impl PoseGenerator {
         };
         // A new goal mid-motion keeps the current angular velocity: the motion stays smooth.
         let omega = self.plan.as_ref().map_or(Vector3::zeros(), |p| p.omega);
-        self.plan = Some(Plan { id: r.plan_id, task: r.task, goal_p, goal_q: Quat::from_nalgebra(&goal_q), start, omega, t0: None, last_t: None, settled: 0, last_status: i64::MIN });
+        self.plan = Some(Plan {
+            id: r.plan_id,
+            task: r.task,
+            goal_p,
+            goal_q: Quat::from_nalgebra(&goal_q),
+            start,
+            omega,
+            t0: None,
+            last_t: None,
+            settled: 0,
+            last_status: i64::MIN,
+        });
         Ok(())
     }
 
@@ -149,17 +196,37 @@ impl PoseGenerator {
         }
         if plan.settled >= self.cfg.settle_count {
             let p = self.plan.take().expect("plan");
-            ctx.publish_raw(ch::PLAN_STATUS, status_msg(&p, &arm, now, cdsp::PlanStatus::CONVERGED, pe, oe, format!("converged in {:.2} s", (now - t0) as f64 * 1e-6)));
+            ctx.publish_raw(
+                ch::PLAN_STATUS,
+                status_msg(
+                    &p,
+                    &arm,
+                    now,
+                    cdsp::PlanStatus::CONVERGED,
+                    pe,
+                    oe,
+                    format!("converged in {:.2} s", (now - t0) as f64 * 1e-6),
+                ),
+            );
             return Ok(());
         }
         if (now - t0) as f64 * 1e-6 > self.cfg.timeout_s {
             let p = self.plan.take().expect("plan");
-            let msg = format!("did not converge within {} s (position error {:.1} mm, orientation error {:.2} deg)", self.cfg.timeout_s, pe * 1e3, oe.to_degrees());
-            ctx.publish_raw(ch::PLAN_STATUS, status_msg(&p, &arm, now, cdsp::PlanStatus::FAILED, pe, oe, msg));
+            let msg = format!(
+                "did not converge within {} s (position error {:.1} mm, orientation error {:.2} deg)",
+                self.cfg.timeout_s,
+                pe * 1e3,
+                oe.to_degrees()
+            );
+            ctx.publish_raw(
+                ch::PLAN_STATUS,
+                status_msg(&p, &arm, now, cdsp::PlanStatus::FAILED, pe, oe, msg),
+            );
             return Ok(());
         }
         // Position: the model lives in the demonstrations' frame; translate the goal (step 10).
-        let shift = Vector3::new(model.position.goal[0], model.position.goal[1], model.position.goal[2]) - plan.goal_p;
+        let shift = Vector3::new(model.position.goal[0], model.position.goal[1], model.position.goal[2])
+            - plan.goal_p;
         let f = |p: &Vector3<f64>| {
             let v = model.position.velocity(&[p.x + shift.x, p.y + shift.y, p.z + shift.z]);
             Vector3::new(v[0], v[1], v[2])
@@ -206,7 +273,10 @@ impl PoseGenerator {
         if now - plan.last_status >= 500_000 {
             plan.last_status = now;
             let p = self.plan.as_ref().expect("plan");
-            ctx.publish_raw(ch::PLAN_STATUS, status_msg(p, &arm, now, cdsp::PlanStatus::RUNNING, pe, oe, String::new()));
+            ctx.publish_raw(
+                ch::PLAN_STATUS,
+                status_msg(p, &arm, now, cdsp::PlanStatus::RUNNING, pe, oe, String::new()),
+            );
         }
         Ok(())
     }
@@ -221,16 +291,30 @@ impl Node for PoseGenerator {
     }
     fn status(&self) -> String {
         let plan = self.plan.as_ref().map_or("idle".to_string(), |p| format!("plan {} ({})", p.id, p.task));
-        format!("{plan}; models {:?}; commands {}; {}", self.models.keys().collect::<Vec<_>>(), self.commands, self.last)
+        format!(
+            "{plan}; models {:?}; commands {}; {}",
+            self.models.keys().collect::<Vec<_>>(),
+            self.commands,
+            self.last
+        )
     }
     fn on_message(&mut self, ctx: &mut Context<'_>, channel: &str, data: &[u8]) -> Result<(), String> {
         match channel {
-            ch::ENDPOINT_STATE => self.on_endpoint(ctx, cdsp::EndpointState::decode(data).map_err(|e| e.to_string())?),
-            ch::PLAN_REQUEST => self.on_plan_request(ctx, cdsp::PlanRequest::decode(data).map_err(|e| e.to_string())?),
+            ch::ENDPOINT_STATE => {
+                self.on_endpoint(ctx, cdsp::EndpointState::decode(data).map_err(|e| e.to_string())?)
+            }
+            ch::PLAN_REQUEST => {
+                self.on_plan_request(ctx, cdsp::PlanRequest::decode(data).map_err(|e| e.to_string())?)
+            }
             ch::POSE_MODEL => {
                 let m = cdsp::PoseModel::decode(data).map_err(|e| e.to_string())?;
-                let model = PoseModel::from_json(&format!("POSE_MODEL for {}", m.task), &m.model_json).map_err(|e| e.to_string())?;
-                self.last = format!("model for {} ({})", m.task, &m.certificate.content_hash[..12.min(m.certificate.content_hash.len())]);
+                let model = PoseModel::from_json(&format!("POSE_MODEL for {}", m.task), &m.model_json)
+                    .map_err(|e| e.to_string())?;
+                self.last = format!(
+                    "model for {} ({})",
+                    m.task,
+                    &m.certificate.content_hash[..12.min(m.certificate.content_hash.len())]
+                );
                 self.models.insert(m.task, model);
                 Ok(())
             }

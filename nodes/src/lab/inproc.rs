@@ -37,9 +37,15 @@ fn follower<N: Node + 'static>(n: N, seed: u64) -> Box<dyn AnyFollower> {
 
 /// Runs a session in-process; returns the demonstrator's reports and every message published
 /// (in publication order), or an error if it did not finish within `max_ticks`.
-pub fn run(session: SessionConfig, seed: u64, max_ticks: i64, data_dir: Option<std::path::PathBuf>) -> Result<(Vec<TaskReport>, Vec<Outgoing>), String> {
+pub fn run(
+    session: SessionConfig,
+    seed: u64,
+    max_ticks: i64,
+    data_dir: Option<std::path::PathBuf>,
+) -> Result<(Vec<TaskReport>, Vec<Outgoing>), String> {
     let driver = BaxterDriver::new(DriverConfig::default()).map_err(|e| e.to_string())?;
-    let mut master = Master::new(NodeHost::new(driver, seed).with_heartbeat(1_000_000), Vec::<String>::new(), 0, 10_000);
+    let mut master =
+        Master::new(NodeHost::new(driver, seed).with_heartbeat(1_000_000), Vec::<String>::new(), 0, 10_000);
     let demos_dir = data_dir.as_ref().map(|d| d.join("demos"));
     let models_dir = data_dir.as_ref().map(|d| d.join("models"));
     let mut fs: Vec<Box<dyn AnyFollower>> = vec![

@@ -24,10 +24,10 @@
 
 pub mod demo_logger;
 pub mod demonstrator;
-pub mod inproc;
-pub mod recorder;
 pub mod driver;
 pub mod generator;
+pub mod inproc;
+pub mod recorder;
 pub mod tasks;
 pub mod trainer;
 

@@ -64,7 +64,12 @@ impl Node for Recorder {
     }
     fn on_message(&mut self, ctx: &mut Context<'_>, channel: &str, data: &[u8]) -> Result<(), String> {
         self.log
-            .write(&LogEvent { eventnum: 0, timestamp: ctx.now(), channel: channel.to_owned(), data: data.to_vec() })
+            .write(&LogEvent {
+                eventnum: 0,
+                timestamp: ctx.now(),
+                channel: channel.to_owned(),
+                data: data.to_vec(),
+            })
             .map_err(|e| e.to_string())?;
         self.written += 1;
         Ok(())

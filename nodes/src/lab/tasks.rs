@@ -118,7 +118,10 @@ pub fn jitter(p: &Pose, dp: f64, da: f64, rng: &mut impl Rng) -> Pose {
         }
     };
     let angle = rng.gen_range(0.0..=da);
-    Pose { position: p.position + d, orientation: UnitQuaternion::from_axis_angle(&axis, angle) * p.orientation }
+    Pose {
+        position: p.position + d,
+        orientation: UnitQuaternion::from_axis_angle(&axis, angle) * p.orientation,
+    }
 }
 
 fn min_jerk(s: f64) -> f64 {
@@ -166,7 +169,9 @@ pub fn demo_path(task: &Task, start: &Pose, rng: &mut impl Rng, dt: f64) -> Vec<
         // Tremor fades out over the last 30 % of the motion so the demo ends at the goal.
         let fade = ((total - t) / (0.3 * total)).clamp(0.0, 1.0);
         let w = 2.0 * PI * tremor_hz * t;
-        p += tremor_amp * fade * Vector3::new((w + phase.x).sin(), (w * 1.3 + phase.y).sin(), (w * 0.7 + phase.z).sin());
+        p += tremor_amp
+            * fade
+            * Vector3::new((w + phase.x).sin(), (w * 1.3 + phase.y).sin(), (w * 0.7 + phase.z).sin());
         out.push((t, Pose { position: p, orientation: q }));
         if t >= total {
             break;
@@ -189,7 +194,12 @@ mod tests {
             let mut poses = vec![t.start, t.goal];
             poses.extend(t.via.iter().copied());
             for p in poses {
-                let r = arm.ik_global(&IkTarget::Pose(p), None, &mut AttemptBudget::new(200), &IkOptions::default());
+                let r = arm.ik_global(
+                    &IkTarget::Pose(p),
+                    None,
+                    &mut AttemptBudget::new(200),
+                    &IkOptions::default(),
+                );
                 assert!(r.is_ok(), "{}: {:?} unreachable: {:?}", t.name, p, r.err());
             }
         }
@@ -201,10 +211,21 @@ mod tests {
         let b = Baxter::new().unwrap();
         let arm = b.arm(Arm::Left);
         let opts = IkOptions { limit_margin: 0.05, ..IkOptions::default() };
-        let mut q = arm.ik_global(&IkTarget::Pose(t.start), Some(&crate::lab::driver::NEUTRAL), &mut AttemptBudget::new(60), &opts).unwrap().q;
+        let mut q = arm
+            .ik_global(
+                &IkTarget::Pose(t.start),
+                Some(&crate::lab::driver::NEUTRAL),
+                &mut AttemptBudget::new(60),
+                &opts,
+            )
+            .unwrap()
+            .q;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         for (_, p) in demo_path(t, &t.start, &mut rng, 0.05) {
-            q = arm.ik_tracking(&IkTarget::Pose(p), &q, &IkOptions::default()).unwrap_or_else(|e| panic!("{}: tracking IK lost the demonstration at {p:?}: {e}", t.name)).q;
+            q = arm
+                .ik_tracking(&IkTarget::Pose(p), &q, &IkOptions::default())
+                .unwrap_or_else(|e| panic!("{}: tracking IK lost the demonstration at {p:?}: {e}", t.name))
+                .q;
         }
         let (lo, hi) = (arm.lower(), arm.upper());
         (0..7).map(|i| (q[i] - lo[i]).min(hi[i] - q[i])).fold(f64::INFINITY, f64::min)

@@ -34,21 +34,44 @@ pub struct Trainer {
 impl Trainer {
     /// A trainer persisting models into `models_dir` (None: publish only), starting with `demos`.
     pub fn new(models_dir: Option<PathBuf>, demos: Vec<cdsp::Demonstration>) -> Self {
-        let mut t = Self { demos: BTreeMap::new(), queue: Vec::new(), models_dir, trained: 0, failed: 0, last: String::new() };
+        let mut t = Self {
+            demos: BTreeMap::new(),
+            queue: Vec::new(),
+            models_dir,
+            trained: 0,
+            failed: 0,
+            last: String::new(),
+        };
         for d in demos {
             t.demos.entry(d.task.clone()).or_default().insert(d.demo_id, d);
         }
         t
     }
 
-    fn status(req: &cdsp::TrainRequest, now: i64, state: i32, progress: f64, message: String, hash: String) -> Vec<u8> {
-        cdsp::TrainStatus { utime: now, request_id: req.request_id, task: req.task.clone(), state, progress, message, model_hash: hash }
-            .encode()
-            .expect("train status encodes")
+    fn status(
+        req: &cdsp::TrainRequest,
+        now: i64,
+        state: i32,
+        progress: f64,
+        message: String,
+        hash: String,
+    ) -> Vec<u8> {
+        cdsp::TrainStatus {
+            utime: now,
+            request_id: req.request_id,
+            task: req.task.clone(),
+            state,
+            progress,
+            message,
+            model_hash: hash,
+        }
+        .encode()
+        .expect("train status encodes")
     }
 
     fn train(&self, req: &cdsp::TrainRequest) -> Result<PoseModel, String> {
-        let all = self.demos.get(&req.task).ok_or_else(|| format!("no demonstrations for task {:?}", req.task))?;
+        let all =
+            self.demos.get(&req.task).ok_or_else(|| format!("no demonstrations for task {:?}", req.task))?;
         let chosen: Vec<&cdsp::Demonstration> = if req.demo_ids.is_empty() {
             all.values().collect()
         } else {
@@ -58,7 +81,11 @@ impl Trainer {
                 .collect::<Result<_, _>>()?
         };
         if chosen.len() < MIN_DEMOS {
-            return Err(format!("task {:?} has {} demonstration(s); at least {MIN_DEMOS} are needed", req.task, chosen.len()));
+            return Err(format!(
+                "task {:?} has {} demonstration(s); at least {MIN_DEMOS} are needed",
+                req.task,
+                chosen.len()
+            ));
         }
         let demos: Vec<PoseDemo> = chosen
             .iter()
@@ -112,11 +139,17 @@ impl Trainer {
                 dim: dim as i32,
                 priors: g.priors.clone(),
                 means: g.means.iter().map(|m| m.iter().copied().collect()).collect(),
-                covariances: g.covs.iter().map(|c| (0..dim).map(|i| (0..dim).map(|j| c[(i, j)]).collect()).collect()).collect(),
+                covariances: g
+                    .covs
+                    .iter()
+                    .map(|c| (0..dim).map(|i| (0..dim).map(|j| c[(i, j)]).collect()).collect())
+                    .collect(),
             }
         };
         let m3 = |m: &nalgebra::DMatrix<f64>| -> [[f64; 3]; 3] {
-            std::array::from_fn(|i| std::array::from_fn(|j| if i < m.nrows() && j < m.ncols() { m[(i, j)] } else { 0.0 }))
+            std::array::from_fn(|i| {
+                std::array::from_fn(|j| if i < m.nrows() && j < m.ncols() { m[(i, j)] } else { 0.0 })
+            })
         };
         let goal = m.goal();
         let pc = &m.position_certificate;
@@ -174,7 +207,10 @@ impl Node for Trainer {
             ch::TRAIN_REQUEST => {
                 let r = cdsp::TrainRequest::decode(data).map_err(|e| e.to_string())?;
                 let msg = format!("queued: training {:?}", r.task);
-                ctx.publish_raw(ch::TRAIN_STATUS, Self::status(&r, ctx.now(), cdsp::TrainStatus::TRAINING, 0.0, msg, String::new()));
+                ctx.publish_raw(
+                    ch::TRAIN_STATUS,
+                    Self::status(&r, ctx.now(), cdsp::TrainStatus::TRAINING, 0.0, msg, String::new()),
+                );
                 self.queue.push(r);
                 Ok(())
             }
@@ -209,7 +245,9 @@ impl Node for Trainer {
                 self.last = format!("{} → {}", req.task, &hash[..12.min(hash.len())]);
                 let settle = orientation_settling_s(&model);
                 let mut note = if settle.is_finite() {
-                    format!("certified and published; orientation settles from 5° to 1° in up to {settle:.1} s")
+                    format!(
+                        "certified and published; orientation settles from 5° to 1° in up to {settle:.1} s"
+                    )
                 } else {
                     format!("certified and published; orientation settles from 5° to 1° only after more than {SETTLING_HORIZON_S} s")
                 };
@@ -217,13 +255,19 @@ impl Node for Trainer {
                     note += ": slow, trials may time out; more or other demonstrations may help";
                     tracing::warn!(task = req.task, "{note}");
                 }
-                ctx.publish_raw(ch::TRAIN_STATUS, Self::status(&req, now, cdsp::TrainStatus::DONE, 1.0, note, hash));
+                ctx.publish_raw(
+                    ch::TRAIN_STATUS,
+                    Self::status(&req, now, cdsp::TrainStatus::DONE, 1.0, note, hash),
+                );
             }
             Err(why) => {
                 self.failed += 1;
                 self.last = format!("{}: {why}", req.task);
                 tracing::warn!("training {} failed: {why}", req.task);
-                ctx.publish_raw(ch::TRAIN_STATUS, Self::status(&req, now, cdsp::TrainStatus::FAILED, 1.0, why, String::new()));
+                ctx.publish_raw(
+                    ch::TRAIN_STATUS,
+                    Self::status(&req, now, cdsp::TrainStatus::FAILED, 1.0, why, String::new()),
+                );
             }
         }
     }
@@ -239,7 +283,12 @@ pub const SETTLING_HORIZON_S: f64 = 60.0;
 /// and at rest (s); infinite beyond [`SETTLING_HORIZON_S`]. Lab trials time out after 40 s, and
 /// a slow settling is what made pouring trials time out (docs/lab.md).
 pub fn orientation_settling_s(m: &PoseModel) -> f64 {
-    m.orientation.settling_time(&m.goal().orientation, 5f64.to_radians(), 1f64.to_radians(), SETTLING_HORIZON_S)
+    m.orientation.settling_time(
+        &m.goal().orientation,
+        5f64.to_radians(),
+        1f64.to_radians(),
+        SETTLING_HORIZON_S,
+    )
 }
 
 #[cfg(test)]

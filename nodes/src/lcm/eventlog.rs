@@ -207,7 +207,11 @@ mod tests {
         r.seek_to_timestamp(1_000_000 + 25 * 10_000).unwrap();
         let e = r.read_next().unwrap().unwrap();
         // LCM's seek lands at or just before the requested time; never after it.
-        assert!(e.timestamp <= 1_000_000 + 25 * 10_000 && e.timestamp >= 1_000_000 + 20 * 10_000, "{}", e.timestamp);
+        assert!(
+            e.timestamp <= 1_000_000 + 25 * 10_000 && e.timestamp >= 1_000_000 + 20 * 10_000,
+            "{}",
+            e.timestamp
+        );
     }
 
     #[test]

@@ -179,11 +179,7 @@ pub(crate) fn panic_message(p: &(dyn std::any::Any + Send)) -> String {
         .unwrap_or_else(|| "non-string panic payload".to_owned())
 }
 
-extern "C" fn trampoline(
-    rbuf: *const ffi::lcm_recv_buf_t,
-    channel: *const c_char,
-    userdata: *mut c_void,
-) {
+extern "C" fn trampoline(rbuf: *const ffi::lcm_recv_buf_t, channel: *const c_char, userdata: *mut c_void) {
     // Never let a panic (ours or the user's) cross into C.
     let _ = catch_unwind(AssertUnwindSafe(|| {
         // SAFETY: userdata is the SubState box we registered; LCM passes it back unchanged and
@@ -379,8 +375,7 @@ mod tests {
         let lcm = Lcm::new("memq://").unwrap();
         let got = Arc::new(Mutex::new(Vec::new()));
         let g = got.clone();
-        lcm.subscribe("A.B", move |m| g.lock().unwrap().push((m.channel.clone(), m.data.clone())))
-            .unwrap();
+        lcm.subscribe("A.B", move |m| g.lock().unwrap().push((m.channel.clone(), m.data.clone()))).unwrap();
         // "A.B" is escaped: "AxB" must not match the '.' wildcard.
         lcm.publish("AxB", b"no").unwrap();
         lcm.publish("A.B", b"yes").unwrap();
@@ -407,7 +402,10 @@ mod tests {
         lcm.subscribe("BOOM", |_| panic!("handler bug")).unwrap();
         lcm.publish("BOOM", b"x").unwrap();
         let err = lcm.handle_timeout(Duration::from_millis(50)).unwrap_err();
-        assert!(matches!(err, LcmError::HandlerPanicked { ref message, .. } if message == "handler bug"), "{err}");
+        assert!(
+            matches!(err, LcmError::HandlerPanicked { ref message, .. } if message == "handler bug"),
+            "{err}"
+        );
         // The instance stays usable: other subscriptions still get their messages.
         let n = Arc::new(Mutex::new(0));
         let c = n.clone();

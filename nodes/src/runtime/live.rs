@@ -50,7 +50,12 @@ pub const REPLAY_CLOCK_CHANNEL: &str = "CDSP_REPLAY_CLOCK";
 
 fn mark_clock(log: &mut Option<EventLog>, t: i64) -> Result<(), LcmError> {
     if let Some(l) = log.as_mut() {
-        l.write(&LogEvent { eventnum: 0, timestamp: t, channel: REPLAY_CLOCK_CHANNEL.into(), data: Vec::new() })?;
+        l.write(&LogEvent {
+            eventnum: 0,
+            timestamp: t,
+            channel: REPLAY_CLOCK_CHANNEL.into(),
+            data: Vec::new(),
+        })?;
     }
     Ok(())
 }
@@ -62,12 +67,22 @@ pub fn run_live<N: Node>(node: N, opts: &LiveOptions, stop: Arc<AtomicBool>) -> 
 }
 
 /// As [`run_live`], on an existing LCM instance (e.g. a shared `memq://`).
-pub fn run_live_on<N: Node>(node: N, opts: &LiveOptions, lcm: Arc<Lcm>, stop: Arc<AtomicBool>) -> Result<NodeStats, LcmError> {
+pub fn run_live_on<N: Node>(
+    node: N,
+    opts: &LiveOptions,
+    lcm: Arc<Lcm>,
+    stop: Arc<AtomicBool>,
+) -> Result<NodeStats, LcmError> {
     run_live_host(NodeHost::new(node, opts.seed), opts, lcm, stop)
 }
 
 /// As [`run_live_on`], with a prepared host (e.g. with heartbeats); `opts.seed` is not used.
-pub fn run_live_host<N: Node>(mut host: NodeHost<N>, opts: &LiveOptions, lcm: Arc<Lcm>, stop: Arc<AtomicBool>) -> Result<NodeStats, LcmError> {
+pub fn run_live_host<N: Node>(
+    mut host: NodeHost<N>,
+    opts: &LiveOptions,
+    lcm: Arc<Lcm>,
+    stop: Arc<AtomicBool>,
+) -> Result<NodeStats, LcmError> {
     let mut inputs = opts.record_inputs.as_ref().map(EventLog::create).transpose()?;
     let mut outputs = opts.record_outputs.as_ref().map(EventLog::create).transpose()?;
     let channels = host.node().subscriptions();
@@ -90,7 +105,10 @@ pub fn run_live_host<N: Node>(mut host: NodeHost<N>, opts: &LiveOptions, lcm: Ar
         mark_clock(&mut inputs, t0)?;
         emit(host.advance_to(t0), &mut outputs)?;
         loop {
-            if stop.load(Ordering::Relaxed) || host.stop_requested() || t_end.is_some_and(|t| Instant::now() >= t) {
+            if stop.load(Ordering::Relaxed)
+                || host.stop_requested()
+                || t_end.is_some_and(|t| Instant::now() >= t)
+            {
                 return Ok(());
             }
             let now = wall_utime();
@@ -99,7 +117,12 @@ pub fn run_live_host<N: Node>(mut host: NodeHost<N>, opts: &LiveOptions, lcm: Ar
                 Ok(m) => {
                     let t = m.recv_utime.max(host.now());
                     if let Some(l) = inputs.as_mut() {
-                        l.write(&LogEvent { eventnum: 0, timestamp: t, channel: m.channel.clone(), data: m.data.clone() })?;
+                        l.write(&LogEvent {
+                            eventnum: 0,
+                            timestamp: t,
+                            channel: m.channel.clone(),
+                            data: m.data.clone(),
+                        })?;
                     }
                     let out = host.deliver(t, &m.channel, &m.data);
                     emit(out, &mut outputs)?;

@@ -103,7 +103,15 @@ impl<N: Node> Follower<N> {
     /// Wraps a node host.
     pub fn new(host: NodeHost<N>) -> Self {
         let subs = host.node().subscriptions().into_iter().collect();
-        Self { host, subs, inbox: BTreeMap::new(), delivered: BTreeMap::new(), pending: None, last_tick: None, ended: false }
+        Self {
+            host,
+            subs,
+            inbox: BTreeMap::new(),
+            delivered: BTreeMap::new(),
+            pending: None,
+            last_tick: None,
+            ended: false,
+        }
     }
     /// The host.
     pub fn host(&self) -> &NodeHost<N> {
@@ -396,8 +404,15 @@ impl<N: Node> Master<N> {
         }
         // All of it goes to the session URL and comes back to us by loop-back.
         self.expected += out.len() as u64;
-        let (channels, counts): (Vec<String>, Vec<i64>) = self.published.iter().map(|(c, n)| (c.clone(), *n)).unzip();
-        out.push(clock_msg(SimClock { utime: t, tick: self.tick, num_channels: channels.len() as i32, channels, counts }));
+        let (channels, counts): (Vec<String>, Vec<i64>) =
+            self.published.iter().map(|(c, n)| (c.clone(), *n)).unzip();
+        out.push(clock_msg(SimClock {
+            utime: t,
+            tick: self.tick,
+            num_channels: channels.len() as i32,
+            channels,
+            counts,
+        }));
         out
     }
 }
@@ -481,7 +496,11 @@ fn subscribe_into(lcm: &Lcm, channels: &[String]) -> Result<Receiver<ReceivedMes
 
 /// The next message for the subscriptions of [`subscribe_into`], handling LCM on this thread for
 /// at most `timeout`; `None` when nothing came.
-fn next_message(lcm: &Lcm, rx: &Receiver<ReceivedMessage>, timeout: Duration) -> Result<Option<ReceivedMessage>, LcmError> {
+fn next_message(
+    lcm: &Lcm,
+    rx: &Receiver<ReceivedMessage>,
+    timeout: Duration,
+) -> Result<Option<ReceivedMessage>, LcmError> {
     let deadline = Instant::now() + timeout;
     loop {
         if let Ok(m) = rx.try_recv() {
@@ -522,7 +541,12 @@ pub enum LockstepError {
 
 /// Runs a follower on a live LCM until the master ends the session (or `stop` is set), acking
 /// on the same LCM. Returns the node's counters.
-pub fn run_follower<N: Node>(node: N, seed: u64, lcm: Arc<Lcm>, stop: Arc<AtomicBool>) -> Result<NodeStats, LockstepError> {
+pub fn run_follower<N: Node>(
+    node: N,
+    seed: u64,
+    lcm: Arc<Lcm>,
+    stop: Arc<AtomicBool>,
+) -> Result<NodeStats, LockstepError> {
     run_follower_host(NodeHost::new(node, seed), lcm, &AckPath::Shared, &FollowerHooks::default(), stop)
 }
 
@@ -578,7 +602,12 @@ pub fn run_follower_host<N: Node>(
             let Some(m) = next_message(&lcm, &rx, Duration::from_millis(100))? else {
                 if let (Some(t0), Some(tick)) = (waiting_since, f.pending_tick()) {
                     if t0.elapsed() > MESSAGE_WAIT {
-                        return Err(LockstepError::Incomplete { tick, node: name.clone(), missing: f.missing(), timeout: MESSAGE_WAIT });
+                        return Err(LockstepError::Incomplete {
+                            tick,
+                            node: name.clone(),
+                            missing: f.missing(),
+                            timeout: MESSAGE_WAIT,
+                        });
                     }
                 }
                 continue;
@@ -713,9 +742,11 @@ pub fn run_master_host<N: Node>(
     })?;
     let inbox = match acks {
         AckPath::Shared => Inbox { lcm: &lcm, rx, acks: None },
-        AckPath::Separate(ack_lcm) => {
-            Inbox { lcm: &lcm, rx, acks: Some((ack_lcm, subscribe_into(ack_lcm, &[SIM_ACK_CHANNEL.to_owned()])?)) }
-        }
+        AckPath::Separate(ack_lcm) => Inbox {
+            lcm: &lcm,
+            rx,
+            acks: Some((ack_lcm, subscribe_into(ack_lcm, &[SIM_ACK_CHANNEL.to_owned()])?)),
+        },
     };
     let feed = |m: &mut Master<N>, (from, msg): (Source, ReceivedMessage)| match from {
         Source::Session => m.on_message(&msg.channel, &msg.data),
@@ -733,7 +764,11 @@ pub fn run_master_host<N: Node>(
                 feed(&mut m, x);
             }
             if Instant::now() > deadline {
-                return Err(LockstepError::AckTimeout { tick: m.tick(), missing: m.missing(), timeout: opts.ack_timeout });
+                return Err(LockstepError::AckTimeout {
+                    tick: m.tick(),
+                    missing: m.missing(),
+                    timeout: opts.ack_timeout,
+                });
             }
         }
         // Let the barrier's stragglers (repeated clocks, late acks) arrive before counting starts.
@@ -757,11 +792,20 @@ pub fn run_master_host<N: Node>(
                 match inbox.next(deadline.saturating_duration_since(Instant::now()))? {
                     Some(x) => feed(&mut m, x),
                     None if !m.all_acked() => {
-                        return Err(LockstepError::AckTimeout { tick: m.tick(), missing: m.missing(), timeout: opts.ack_timeout })
+                        return Err(LockstepError::AckTimeout {
+                            tick: m.tick(),
+                            missing: m.missing(),
+                            timeout: opts.ack_timeout,
+                        })
                     }
                     None => {
                         let (received, expected) = m.counts();
-                        return Err(LockstepError::Lost { tick: m.tick(), received, expected, timeout: opts.ack_timeout });
+                        return Err(LockstepError::Lost {
+                            tick: m.tick(),
+                            received,
+                            expected,
+                            timeout: opts.ack_timeout,
+                        });
                     }
                 }
             }
@@ -825,7 +869,8 @@ mod tests {
 
     /// Runs master and follower in memory, passing messages by hand as the network would.
     fn simulate(ticks: usize) -> (Vec<Vec<u8>>, Vec<Outgoing>) {
-        let mut m = Master::new(NodeHost::new(World { cmds: vec![], n: 0 }, 1), ["responder".to_string()], 0, 10_000);
+        let mut m =
+            Master::new(NodeHost::new(World { cmds: vec![], n: 0 }, 1), ["responder".to_string()], 0, 10_000);
         let mut f = Follower::new(NodeHost::new(Responder, 2));
         let mut follower_out = Vec::new();
         for _ in 0..ticks {
@@ -837,7 +882,10 @@ mod tests {
                     for fo in &step.outputs {
                         m.on_message(&fo.channel, &fo.data);
                     }
-                    m.on_message(SIM_ACK_CHANNEL, &ack_msg(step.utime, step.tick, "responder", step.outputs.len()));
+                    m.on_message(
+                        SIM_ACK_CHANNEL,
+                        &ack_msg(step.utime, step.tick, "responder", step.outputs.len()),
+                    );
                     follower_out.extend(step.outputs);
                 } else {
                     f.buffer(o.channel, o.data);
@@ -865,7 +913,8 @@ mod tests {
 
     #[test]
     fn the_clock_counts_every_channel_and_the_follower_waits_for_its_messages() {
-        let mut m = Master::new(NodeHost::new(World { cmds: vec![], n: 0 }, 1), ["responder".to_string()], 0, 10_000);
+        let mut m =
+            Master::new(NodeHost::new(World { cmds: vec![], n: 0 }, 1), ["responder".to_string()], 0, 10_000);
         let mut f = Follower::new(NodeHost::new(Responder, 2));
         // Barrier traffic and LCM's self-test are not counted.
         m.on_message(SIM_CLOCK_CHANNEL, &m.warmup_clock().data);
@@ -899,11 +948,25 @@ mod tests {
     #[test]
     fn a_clock_after_an_incomplete_tick_handles_it_with_what_arrived() {
         let mut f = Follower::new(NodeHost::new(Responder, 2));
-        let clock = |tick: i64, n: i64| SimClock { utime: tick * 10_000, tick, num_channels: 1, channels: vec!["STATE".into()], counts: vec![n] }.encode().unwrap();
+        let clock = |tick: i64, n: i64| {
+            SimClock {
+                utime: tick * 10_000,
+                tick,
+                num_channels: 1,
+                channels: vec!["STATE".into()],
+                counts: vec![n],
+            }
+            .encode()
+            .unwrap()
+        };
         f.buffer("STATE".into(), vec![1]);
         assert!(f.on_clock(&clock(0, 2)).is_empty(), "one STATE of two");
         let steps = f.on_clock(&clock(1, 3));
-        assert_eq!(steps.iter().map(|s| s.tick).collect::<Vec<_>>(), vec![0], "tick 0 runs with what it had; tick 1 waits");
+        assert_eq!(
+            steps.iter().map(|s| s.tick).collect::<Vec<_>>(),
+            vec![0],
+            "tick 0 runs with what it had; tick 1 waits"
+        );
         assert_eq!(steps[0].outputs.len(), 1);
         assert_eq!(f.pending_tick(), Some(1));
         f.buffer("STATE".into(), vec![2]);
@@ -913,7 +976,9 @@ mod tests {
 
     #[test]
     fn counting_master_waits_for_every_published_message() {
-        let mut m = Master::new(NodeHost::new(World { cmds: vec![], n: 0 }, 1), ["responder".to_string()], 0, 10_000).with_counting();
+        let mut m =
+            Master::new(NodeHost::new(World { cmds: vec![], n: 0 }, 1), ["responder".to_string()], 0, 10_000)
+                .with_counting();
         let mut f = Follower::new(NodeHost::new(Responder, 2));
         m.on_message(SIM_CLOCK_CHANNEL, &m.warmup_clock().data);
         m.on_ack(&ack_msg(0, WARMUP_TICK, "responder", 0));
@@ -947,7 +1012,10 @@ mod tests {
     #[test]
     fn ack_urls() {
         assert_eq!(ack_url_for("").as_deref(), Some("udpm://239.255.76.67:7668"));
-        assert_eq!(ack_url_for("udpm://239.255.76.67:29656?ttl=0&recv_buf_size=4194304").as_deref(), Some("udpm://239.255.76.67:29657?ttl=0&recv_buf_size=4194304"));
+        assert_eq!(
+            ack_url_for("udpm://239.255.76.67:29656?ttl=0&recv_buf_size=4194304").as_deref(),
+            Some("udpm://239.255.76.67:29657?ttl=0&recv_buf_size=4194304")
+        );
         assert_eq!(ack_url_for("udpm://239.255.76.67:65535"), None);
         assert_eq!(ack_url_for("udpm://239.255.76.67"), None);
         assert_eq!(ack_url_for("memq://"), None);
@@ -961,7 +1029,10 @@ mod tests {
         assert!(f.on_clock(&clock_msg(SimClock::new(0, WARMUP_TICK)).data).is_empty());
         let s = f.on_clock(&clock_msg(SimClock::new(0, 0)).data);
         assert!(s.len() == 1 && s[0].outputs.is_empty(), "pre-barrier messages are dropped");
-        assert!(f.on_clock(&clock_msg(SimClock::new(0, 0)).data).is_empty(), "a repeated tick is not handled twice");
+        assert!(
+            f.on_clock(&clock_msg(SimClock::new(0, 0)).data).is_empty(),
+            "a repeated tick is not handled twice"
+        );
         assert!(f.on_clock(b"garbage").is_empty());
         assert!(f.on_clock(&clock_msg(SimClock::new(10, END_TICK)).data).is_empty());
         assert!(f.ended());

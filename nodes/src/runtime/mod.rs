@@ -233,7 +233,12 @@ impl<N: Node> NodeHost<N> {
         self.timers.iter().map(|t| t.next).min()
     }
 
-    fn ctx_call<R>(&mut self, now: i64, out: &mut Vec<Outgoing>, f: impl FnOnce(&mut N, &mut Context<'_>) -> R) -> Option<R> {
+    fn ctx_call<R>(
+        &mut self,
+        now: i64,
+        out: &mut Vec<Outgoing>,
+        f: impl FnOnce(&mut N, &mut Context<'_>) -> R,
+    ) -> Option<R> {
         let before = out.len();
         let mut ctx = Context { now, rng: &mut self.rng, out, stop: &mut self.stop };
         let node = &mut self.node;

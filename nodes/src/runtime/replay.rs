@@ -47,7 +47,12 @@ pub fn replay_log<N: Node>(node: N, log: &Path, seed: u64, mode: ReplayMode) -> 
 }
 
 /// Replays a sequence of events (from a log or built in memory).
-pub fn replay_events<N: Node, I>(node: N, events: I, seed: u64, mode: ReplayMode) -> Result<ReplayRun, LcmError>
+pub fn replay_events<N: Node, I>(
+    node: N,
+    events: I,
+    seed: u64,
+    mode: ReplayMode,
+) -> Result<ReplayRun, LcmError>
 where
     I: IntoIterator<Item = Result<LogEvent, LcmError>>,
 {

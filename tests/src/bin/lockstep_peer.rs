@@ -82,7 +82,8 @@ fn main() {
                 ack_timeout: Duration::from_secs(10),
                 realtime: false,
             };
-            run_master_host(NodeHost::new(World { x: 1 }, 7), args[4..].to_vec(), lcm, &acks, &opts, stop).expect("master");
+            run_master_host(NodeHost::new(World { x: 1 }, 7), args[4..].to_vec(), lcm, &acks, &opts, stop)
+                .expect("master");
         }
         "follower" => {
             let name = args[3].clone();

@@ -17,10 +17,7 @@ use rand_chacha::ChaCha8Rng;
 use serde_json::{Map, Value};
 
 pub fn workspace() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("tests/ is inside the workspace")
-        .to_path_buf()
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("tests/ is inside the workspace").to_path_buf()
 }
 
 /// The directories whose types are compiled into `lcmtypes` (and `lcmtypes::fixtures`).
@@ -37,9 +34,7 @@ pub fn all_dirs() -> Vec<PathBuf> {
 }
 
 pub fn lcm_files(dirs: &[PathBuf]) -> Vec<PathBuf> {
-    dirs.iter()
-        .flat_map(|d| lcmgen::find_lcm_files(d).unwrap_or_else(|e| panic!("{e}")))
-        .collect()
+    dirs.iter().flat_map(|d| lcmgen::find_lcm_files(d).unwrap_or_else(|e| panic!("{e}"))).collect()
 }
 
 pub fn type_set(dirs: &[PathBuf]) -> TypeSet {
@@ -84,15 +79,11 @@ pub fn lcm_gen_debian() -> PathBuf {
             return c;
         }
     }
-    panic!(
-        "Debian's lcm-gen not found on PATH (set LCM_GEN, or install liblcm-bin: run tools/test)"
-    );
+    panic!("Debian's lcm-gen not found on PATH (set LCM_GEN, or install liblcm-bin: run tools/test)");
 }
 
 pub fn run(cmd: &mut Command) -> String {
-    let out = cmd
-        .output()
-        .unwrap_or_else(|e| panic!("cannot run {cmd:?}: {e}"));
+    let out = cmd.output().unwrap_or_else(|e| panic!("cannot run {cmd:?}: {e}"));
     assert!(
         out.status.success(),
         "{cmd:?} failed ({}):\nstdout:\n{}\nstderr:\n{}",
@@ -109,10 +100,7 @@ pub fn lcm_gen(lcm_gen: &Path, args: &[&str], dirs: &[PathBuf]) {
     c.args(args).args(lcm_files(dirs));
     let out = run(&mut c);
     // lcm-gen reports semantic errors on stdout and still exits 0: refuse any such report
-    assert!(
-        !out.contains("rror") && !out.contains("must"),
-        "lcm-gen complained:\n{out}"
-    );
+    assert!(!out.contains("rror") && !out.contains("must"), "lcm-gen complained:\n{out}");
 }
 
 pub fn crosscheck_script() -> PathBuf {
@@ -144,9 +132,7 @@ pub fn encode_json(type_name: &str, v: &Value) -> Vec<u8> {
 
 pub fn decode_any(bytes: &[u8]) -> Result<(&'static str, Value), lcmtypes::DecodeError> {
     match lcmtypes::decode_any(bytes) {
-        Err(lcmtypes::DecodeError::UnknownFingerprint { .. }) => {
-            lcmtypes::fixtures::decode_any(bytes)
-        }
+        Err(lcmtypes::DecodeError::UnknownFingerprint { .. }) => lcmtypes::fixtures::decode_any(bytes),
         other => other,
     }
 }
@@ -177,10 +163,7 @@ pub struct Sampler<'a> {
 
 impl<'a> Sampler<'a> {
     pub fn new(set: &'a TypeSet, seed: u64) -> Self {
-        Sampler {
-            set,
-            rng: ChaCha8Rng::seed_from_u64(seed),
-        }
+        Sampler { set, rng: ChaCha8Rng::seed_from_u64(seed) }
     }
 
     pub fn value(&mut self, type_name: &str) -> Value {
@@ -188,11 +171,7 @@ impl<'a> Sampler<'a> {
     }
 
     fn struct_value(&mut self, type_name: &str, depth: usize) -> Value {
-        let s = self
-            .set
-            .get(type_name)
-            .unwrap_or_else(|| panic!("unknown type {type_name}"))
-            .clone();
+        let s = self.set.get(type_name).unwrap_or_else(|| panic!("unknown type {type_name}")).clone();
         let used_as_len: Vec<&str> = s
             .members
             .iter()
@@ -221,13 +200,7 @@ impl<'a> Sampler<'a> {
         Value::Object(o)
     }
 
-    fn array(
-        &mut self,
-        ty: &TypeRef,
-        dims: &[Dim],
-        lens: &BTreeMap<String, i64>,
-        depth: usize,
-    ) -> Value {
+    fn array(&mut self, ty: &TypeRef, dims: &[Dim], lens: &BTreeMap<String, i64>, depth: usize) -> Value {
         match dims.first() {
             None => self.scalar(ty, depth),
             Some(d) => {
@@ -235,11 +208,7 @@ impl<'a> Sampler<'a> {
                     Dim::Fixed { size, .. } => *size as i64,
                     Dim::Variable { member } => lens[member],
                 };
-                Value::Array(
-                    (0..n)
-                        .map(|_| self.array(ty, &dims[1..], lens, depth))
-                        .collect(),
-                )
+                Value::Array((0..n).map(|_| self.array(ty, &dims[1..], lens, depth)).collect())
             }
         }
     }

@@ -14,12 +14,27 @@ use std::process::Command;
 
 fn lab(out: &Path, port: u16) -> serde_json::Value {
     let st = Command::new(env!("CARGO_BIN_EXE_cdsp"))
-        .args(["lab", "--tasks", "wire-insertion", "--demos", "3", "--trials", "2", "--seed", "1", "--record", "--port", &port.to_string(), "--out"])
+        .args([
+            "lab",
+            "--tasks",
+            "wire-insertion",
+            "--demos",
+            "3",
+            "--trials",
+            "2",
+            "--seed",
+            "1",
+            "--record",
+            "--port",
+            &port.to_string(),
+            "--out",
+        ])
         .arg(out)
         .status()
         .unwrap();
     assert!(st.success(), "cdsp lab failed; logs in {}", out.join("logs").display());
-    let mut r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let mut r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     r.as_object_mut().unwrap().remove("wall_seconds");
     r
 }
@@ -45,7 +60,8 @@ fn channels(out: &Path, log: &str) -> BTreeMap<String, Vec<Vec<u8>>> {
     for e in EventLog::open(out.join(log)).unwrap().read_all().unwrap() {
         // Start-up handshakes depend on process start timing; everything from tick 0 on counts.
         let skip = matches!(e.channel.as_str(), "SIM_ACK" | "LAB_LOGGER_PROBE" | "LCM_SELF_TEST")
-            || (e.channel == "SIM_CLOCK" && lcmtypes::cdsp::SimClock::decode(&e.data).map(|c| c.tick < 0).unwrap_or(true));
+            || (e.channel == "SIM_CLOCK"
+                && lcmtypes::cdsp::SimClock::decode(&e.data).map(|c| c.tick < 0).unwrap_or(true));
         if !skip {
             m.entry(e.channel).or_default().push(mask(e.data));
         }
@@ -69,26 +85,55 @@ fn reduced_lab_session_is_deterministic_and_succeeds() {
     for log in ["session.lcmlog", "session.recorded.lcmlog"] {
         let (ca, cb) = (channels(&a, log), channels(&b, log));
         let total = |c: &BTreeMap<String, Vec<Vec<u8>>>| c.values().map(Vec::len).sum::<usize>();
-        eprintln!("{log}: {} messages on {} channels in run a, {} in run b", total(&ca), ca.len(), total(&cb));
-        assert!(ca.get("ENDPOINT_STATE").is_some_and(|v| v.len() > 1000), "{log}: the session was not recorded");
-        for ch in ["JOINT_STATE", "ENDPOINT_STATE", "POSE_COMMAND", "DEMONSTRATION", "POSE_MODEL", "PLAN_STATUS", "HEARTBEAT_BAXTER_DRIVER"] {
+        eprintln!(
+            "{log}: {} messages on {} channels in run a, {} in run b",
+            total(&ca),
+            ca.len(),
+            total(&cb)
+        );
+        assert!(
+            ca.get("ENDPOINT_STATE").is_some_and(|v| v.len() > 1000),
+            "{log}: the session was not recorded"
+        );
+        for ch in [
+            "JOINT_STATE",
+            "ENDPOINT_STATE",
+            "POSE_COMMAND",
+            "DEMONSTRATION",
+            "POSE_MODEL",
+            "PLAN_STATUS",
+            "HEARTBEAT_BAXTER_DRIVER",
+        ] {
             assert!(ca.get(ch).is_some_and(|v| !v.is_empty()), "{log}: {ch} missing");
         }
         assert_eq!(ca.keys().collect::<Vec<_>>(), cb.keys().collect::<Vec<_>>(), "{log}: channels");
         for (ch, va) in &ca {
             let vb = &cb[ch];
             let first = va.iter().zip(vb).position(|(x, y)| x != y);
-            assert!(va.len() == vb.len() && first.is_none(), "{log}, {ch}: {} vs {} messages, first difference at {first:?}", va.len(), vb.len());
+            assert!(
+                va.len() == vb.len() && first.is_none(),
+                "{log}, {ch}: {} vs {} messages, first difference at {first:?}",
+                va.len(),
+                vb.len()
+            );
         }
     }
-    for f in ["report.md", "plots/wire-insertion_3d.svg", "plots/wire-insertion_quaternion.svg", "models/wire-insertion.json"] {
+    for f in [
+        "report.md",
+        "plots/wire-insertion_3d.svg",
+        "plots/wire-insertion_quaternion.svg",
+        "models/wire-insertion.json",
+    ] {
         assert!(a.join(f).exists(), "{f} not written");
     }
 }
 
 #[test]
 fn lab_rejects_bad_arguments_clearly() {
-    let out = Command::new(env!("CARGO_BIN_EXE_cdsp")).args(["lab", "--tasks", "juggling", "--out", "/tmp/never"]).output().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_cdsp"))
+        .args(["lab", "--tasks", "juggling", "--out", "/tmp/never"])
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("juggling") && err.contains("wire-insertion"), "{err}");

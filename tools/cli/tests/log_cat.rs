@@ -21,8 +21,15 @@ fn log_cat_prints_json_lines_and_marks_undecodable_events() {
     };
     {
         let mut w = EventLog::create(&path).unwrap();
-        w.write(&LogEvent { eventnum: 0, timestamp: 1_000, channel: "HEARTBEAT".into(), data: hb.encode().unwrap() }).unwrap();
-        w.write(&LogEvent { eventnum: 0, timestamp: 2_000, channel: "JUNK".into(), data: vec![1, 2, 3] }).unwrap();
+        w.write(&LogEvent {
+            eventnum: 0,
+            timestamp: 1_000,
+            channel: "HEARTBEAT".into(),
+            data: hb.encode().unwrap(),
+        })
+        .unwrap();
+        w.write(&LogEvent { eventnum: 0, timestamp: 2_000, channel: "JUNK".into(), data: vec![1, 2, 3] })
+            .unwrap();
         w.write(&LogEvent {
             eventnum: 0,
             timestamp: 3_000,
@@ -46,7 +53,8 @@ fn log_cat_prints_json_lines_and_marks_undecodable_events() {
     assert_eq!(lines[2]["msg"]["tick"], 8);
 
     // A missing file is a clear error naming it.
-    let out = Command::new(env!("CARGO_BIN_EXE_cdsp")).args(["log", "cat", "/no/such.lcmlog"]).output().unwrap();
+    let out =
+        Command::new(env!("CARGO_BIN_EXE_cdsp")).args(["log", "cat", "/no/such.lcmlog"]).output().unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("/no/such.lcmlog"));
 }

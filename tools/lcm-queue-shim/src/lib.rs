@@ -48,9 +48,11 @@ use std::sync::OnceLock;
 pub const DEFAULT_CAPACITY: c_int = 1 << 20;
 
 /// LCM's `lcm_msg_handler_t`, passed through untouched.
-pub type LcmMsgHandler = Option<unsafe extern "C" fn(rbuf: *const c_void, channel: *const c_char, user_data: *mut c_void)>;
+pub type LcmMsgHandler =
+    Option<unsafe extern "C" fn(rbuf: *const c_void, channel: *const c_char, user_data: *mut c_void)>;
 
-type SubscribeFn = unsafe extern "C" fn(*mut c_void, *const c_char, LcmMsgHandler, *mut c_void) -> *mut c_void;
+type SubscribeFn =
+    unsafe extern "C" fn(*mut c_void, *const c_char, LcmMsgHandler, *mut c_void) -> *mut c_void;
 type SetQueueCapacityFn = unsafe extern "C" fn(*mut c_void, c_int) -> c_int;
 
 #[derive(Clone, Copy)]
@@ -126,7 +128,8 @@ fn capacity() -> c_int {
 }
 
 fn verbose() -> bool {
-    *VERBOSE.get_or_init(|| std::env::var("CDSP_LCM_QUEUE_SHIM_VERBOSE").is_ok_and(|v| !v.is_empty() && v != "0"))
+    *VERBOSE
+        .get_or_init(|| std::env::var("CDSP_LCM_QUEUE_SHIM_VERBOSE").is_ok_and(|v| !v.is_empty() && v != "0"))
 }
 
 /// Replaces liblcm's `lcm_subscribe`: subscribes through the real one, then sets the new

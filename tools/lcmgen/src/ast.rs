@@ -83,10 +83,7 @@ impl Primitive {
 
     /// Types that may be the length of a variable-size array (lcm-gen's rule).
     pub fn is_dimension_type(self) -> bool {
-        matches!(
-            self,
-            Primitive::Int8 | Primitive::Int16 | Primitive::Int32 | Primitive::Int64
-        )
+        matches!(self, Primitive::Int8 | Primitive::Int16 | Primitive::Int32 | Primitive::Int64)
     }
 
     /// Types that may carry a `const` (lcm-gen's rule: no byte, boolean or string).

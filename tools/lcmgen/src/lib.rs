@@ -23,9 +23,7 @@ pub mod rust;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-pub use ast::{
-    Const, ConstValue, Dim, LcmFile, Member, Pos, Primitive, QualifiedName, Struct, TypeRef,
-};
+pub use ast::{Const, ConstValue, Dim, LcmFile, Member, Pos, Primitive, QualifiedName, Struct, TypeRef};
 pub use parser::parse_str;
 
 /// Everything that can go wrong reading, checking or emitting LCM types.
@@ -39,24 +37,11 @@ pub enum Error {
     #[error("{pos}: type `{name}` is defined twice (first at {first})")]
     DuplicateType { name: String, pos: Pos, first: Pos },
     #[error("{pos}: member `{member}` of `{owner}` has type `{missing}`, which no .lcm file of the set defines (add its file, or fix the package name)")]
-    UnknownType {
-        pos: Pos,
-        owner: String,
-        member: String,
-        missing: String,
-    },
+    UnknownType { pos: Pos, owner: String, member: String, missing: String },
     #[error("{pos}: `{name}` contains itself through members of fixed size ({path}), so its size is infinite: make one of these arrays variable-length")]
-    InfiniteSize {
-        pos: Pos,
-        name: String,
-        path: String,
-    },
+    InfiniteSize { pos: Pos, name: String, path: String },
     #[error("types `{a}` and `{b}` have the same fingerprint 0x{fingerprint:016x} (same member names and types), so a decoder cannot tell them apart: rename a member of one")]
-    FingerprintClash {
-        a: String,
-        b: String,
-        fingerprint: u64,
-    },
+    FingerprintClash { a: String, b: String, fingerprint: u64 },
     #[error("{pos}: {message}")]
     Emit { pos: Pos, message: String },
     #[error("no .lcm files found under {0}")]
@@ -65,10 +50,8 @@ pub enum Error {
 
 /// Reads and parses one `.lcm` file.
 pub fn parse_file(path: &Path) -> Result<LcmFile, Error> {
-    let src = std::fs::read_to_string(path).map_err(|error| Error::Io {
-        path: path.display().to_string(),
-        error,
-    })?;
+    let src = std::fs::read_to_string(path)
+        .map_err(|error| Error::Io { path: path.display().to_string(), error })?;
     parse_str(&src, &path.display().to_string())
 }
 
@@ -77,15 +60,9 @@ pub fn find_lcm_files(dir: &Path) -> Result<Vec<PathBuf>, Error> {
     let mut out = Vec::new();
     let mut stack = vec![dir.to_path_buf()];
     while let Some(d) = stack.pop() {
-        let rd = std::fs::read_dir(&d).map_err(|error| Error::Io {
-            path: d.display().to_string(),
-            error,
-        })?;
+        let rd = std::fs::read_dir(&d).map_err(|error| Error::Io { path: d.display().to_string(), error })?;
         for e in rd {
-            let e = e.map_err(|error| Error::Io {
-                path: d.display().to_string(),
-                error,
-            })?;
+            let e = e.map_err(|error| Error::Io { path: d.display().to_string(), error })?;
             let p = e.path();
             if p.is_dir() {
                 stack.push(p);
@@ -124,10 +101,7 @@ impl TypeSet {
                 structs.insert(full, s);
             }
         }
-        let set = TypeSet {
-            structs,
-            files: names,
-        };
+        let set = TypeSet { structs, files: names };
         set.check_references()?;
         set.check_finite()?;
         Ok(set)
@@ -135,10 +109,7 @@ impl TypeSet {
 
     /// Parses `(file name, source)` pairs (handy in tests).
     pub fn from_sources(sources: &[(&str, &str)]) -> Result<TypeSet, Error> {
-        let files = sources
-            .iter()
-            .map(|(name, src)| parse_str(src, name))
-            .collect::<Result<Vec<_>, _>>()?;
+        let files = sources.iter().map(|(name, src)| parse_str(src, name)).collect::<Result<Vec<_>, _>>()?;
         TypeSet::new(files)
     }
 
@@ -186,12 +157,7 @@ impl TypeSet {
     pub fn list(&self) -> Vec<(String, u64)> {
         self.structs
             .values()
-            .map(|s| {
-                (
-                    s.name.full(),
-                    fingerprint::fingerprint(s, &|n| self.structs.get(n)),
-                )
-            })
+            .map(|s| (s.name.full(), fingerprint::fingerprint(s, &|n| self.structs.get(n))))
             .collect()
     }
 
@@ -200,11 +166,7 @@ impl TypeSet {
         let mut seen: BTreeMap<u64, String> = BTreeMap::new();
         for (name, fp) in self.list() {
             if let Some(a) = seen.get(&fp) {
-                return Err(Error::FingerprintClash {
-                    a: a.clone(),
-                    b: name,
-                    fingerprint: fp,
-                });
+                return Err(Error::FingerprintClash { a: a.clone(), b: name, fingerprint: fp });
             }
             seen.insert(fp, name);
         }

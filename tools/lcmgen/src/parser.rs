@@ -12,9 +12,7 @@
 //! assert_eq!(err.to_string(), "bad.lcm:1:24: expected `;` or `,` after member `a`, found `}`");
 //! ```
 
-use crate::ast::{
-    Const, ConstValue, Dim, LcmFile, Member, Pos, Primitive, QualifiedName, Struct, TypeRef,
-};
+use crate::ast::{Const, ConstValue, Dim, LcmFile, Member, Pos, Primitive, QualifiedName, Struct, TypeRef};
 use crate::Error;
 
 #[derive(Debug, Clone, PartialEq)]
@@ -63,11 +61,7 @@ fn lex(src: &str, file: &str) -> Result<Vec<Token>, Error> {
     let (mut i, mut line, mut col) = (0usize, 1usize, 1usize);
     let mut comments = Vec::new();
     let err = |line, col, message: String| Error::Syntax {
-        pos: Pos {
-            file: file.to_string(),
-            line,
-            col,
-        },
+        pos: Pos { file: file.to_string(), line, col },
         message,
     };
     macro_rules! advance {
@@ -96,10 +90,8 @@ fn lex(src: &str, file: &str) -> Result<Vec<Token>, Error> {
                 text.push(chars[i]);
                 advance!();
             }
-            comments.push(Comment {
-                text: text.trim().trim_start_matches('/').trim().to_string(),
-                line: start,
-            });
+            comments
+                .push(Comment { text: text.trim().trim_start_matches('/').trim().to_string(), line: start });
             continue;
         }
         if c == '/' && chars.get(i + 1) == Some(&'*') {
@@ -109,11 +101,7 @@ fn lex(src: &str, file: &str) -> Result<Vec<Token>, Error> {
             advance!();
             loop {
                 if i >= chars.len() {
-                    return Err(err(
-                        start_line,
-                        start_col,
-                        "unterminated `/*` comment".to_string(),
-                    ));
+                    return Err(err(start_line, start_col, "unterminated `/*` comment".to_string()));
                 }
                 if chars[i] == '*' && chars.get(i + 1) == Some(&'/') {
                     advance!();
@@ -128,17 +116,13 @@ fn lex(src: &str, file: &str) -> Result<Vec<Token>, Error> {
                 .map(|l| l.trim().trim_start_matches('*').trim())
                 .filter(|l| !l.is_empty())
                 .collect();
-            comments.push(Comment {
-                text: cleaned.join("\n"),
-                line: start_line,
-            });
+            comments.push(Comment { text: cleaned.join("\n"), line: start_line });
             continue;
         }
         let (tline, tcol) = (line, col);
         let kind = if c.is_ascii_alphabetic() || c == '_' {
             let mut w = String::new();
-            while i < chars.len()
-                && (chars[i].is_ascii_alphanumeric() || chars[i] == '_' || chars[i] == '.')
+            while i < chars.len() && (chars[i].is_ascii_alphanumeric() || chars[i] == '_' || chars[i] == '.')
             {
                 w.push(chars[i]);
                 advance!();
@@ -146,9 +130,7 @@ fn lex(src: &str, file: &str) -> Result<Vec<Token>, Error> {
             Kind::Word(w)
         } else if c.is_ascii_digit()
             || ((c == '-' || c == '+' || c == '.')
-                && chars
-                    .get(i + 1)
-                    .is_some_and(|d| d.is_ascii_digit() || *d == '.'))
+                && chars.get(i + 1).is_some_and(|d| d.is_ascii_digit() || *d == '.'))
         {
             let mut n = String::new();
             n.push(c);
@@ -195,19 +177,9 @@ fn lex(src: &str, file: &str) -> Result<Vec<Token>, Error> {
             advance!();
             Kind::Other(c)
         };
-        out.push(Token {
-            kind,
-            line: tline,
-            col: tcol,
-            comments: std::mem::take(&mut comments),
-        });
+        out.push(Token { kind, line: tline, col: tcol, comments: std::mem::take(&mut comments) });
     }
-    out.push(Token {
-        kind: Kind::Eof,
-        line,
-        col,
-        comments,
-    });
+    out.push(Token { kind: Kind::Eof, line, col, comments });
     Ok(out)
 }
 
@@ -232,14 +204,13 @@ pub(crate) fn parse_c_integer(text: &str) -> Option<i128> {
         Some(b'+') => (false, &text[1..]),
         _ => (false, text),
     };
-    let (radix, digits) =
-        if let Some(h) = body.strip_prefix("0x").or_else(|| body.strip_prefix("0X")) {
-            (16, h)
-        } else if body.len() > 1 && body.starts_with('0') {
-            (8, &body[1..])
-        } else {
-            (10, body)
-        };
+    let (radix, digits) = if let Some(h) = body.strip_prefix("0x").or_else(|| body.strip_prefix("0X")) {
+        (16, h)
+    } else if body.len() > 1 && body.starts_with('0') {
+        (8, &body[1..])
+    } else {
+        (10, body)
+    };
     if digits.is_empty() || digits.len() > 40 {
         return None;
     }
@@ -261,18 +232,11 @@ impl<'a> Parser<'a> {
     }
 
     fn pos_of(&self, t: &Token) -> Pos {
-        Pos {
-            file: self.file.to_string(),
-            line: t.line,
-            col: t.col,
-        }
+        Pos { file: self.file.to_string(), line: t.line, col: t.col }
     }
 
     fn error(&self, t: &Token, message: String) -> Error {
-        Error::Syntax {
-            pos: self.pos_of(t),
-            message,
-        }
+        Error::Syntax { pos: self.pos_of(t), message }
     }
 
     fn expect_punct(&mut self, c: char, context: &str) -> Result<Token, Error> {
@@ -280,10 +244,7 @@ impl<'a> Parser<'a> {
         if t.kind == Kind::Punct(c) {
             Ok(t)
         } else {
-            Err(self.error(
-                &t,
-                format!("expected `{c}` {context}, found {}", t.kind.describe()),
-            ))
+            Err(self.error(&t, format!("expected `{c}` {context}, found {}", t.kind.describe())))
         }
     }
 
@@ -297,21 +258,12 @@ impl<'a> Parser<'a> {
 
     /// Comments that precede `t` on earlier lines (a doc comment above a declaration).
     fn leading_comment(t: &Token, prev_line: usize) -> Vec<String> {
-        t.comments
-            .iter()
-            .filter(|c| c.line > prev_line)
-            .map(|c| c.text.clone())
-            .collect()
+        t.comments.iter().filter(|c| c.line > prev_line).map(|c| c.text.clone()).collect()
     }
 
     /// Comments after the token just consumed that are still on `line` (a trailing comment).
     fn trailing_comment(&self, line: usize) -> Vec<String> {
-        self.peek()
-            .comments
-            .iter()
-            .filter(|c| c.line == line)
-            .map(|c| c.text.clone())
-            .collect()
+        self.peek().comments.iter().filter(|c| c.line == line).map(|c| c.text.clone()).collect()
     }
 
     fn prev_line(&self) -> usize {
@@ -336,14 +288,10 @@ impl<'a> Parser<'a> {
             return TypeRef::Primitive(p);
         }
         match word.rsplit_once('.') {
-            Some((pkg, name)) => TypeRef::User(QualifiedName {
-                package: pkg.to_string(),
-                name: name.to_string(),
-            }),
-            None => TypeRef::User(QualifiedName {
-                package: self.package.clone(),
-                name: word.to_string(),
-            }),
+            Some((pkg, name)) => {
+                TypeRef::User(QualifiedName { package: pkg.to_string(), name: name.to_string() })
+            }
+            None => TypeRef::User(QualifiedName { package: self.package.clone(), name: word.to_string() }),
         }
     }
 
@@ -365,18 +313,21 @@ impl<'a> Parser<'a> {
                 Kind::Eof => break,
                 Kind::Word(w) if w == "package" => {
                     if let Some(first) = &package_seen {
-                        return Err(self.error(&t, format!("a second `package` statement (the first is at {first}); one per file")));
+                        return Err(self.error(
+                            &t,
+                            format!("a second `package` statement (the first is at {first}); one per file"),
+                        ));
                     }
                     package_seen = Some(self.pos_of(&t));
                     let (name, nt) = self.expect_word("a package name after `package`")?;
                     if !name.split('.').all(is_identifier) {
-                        return Err(self.error(&nt, format!("invalid package name `{name}`: expected identifiers separated by dots")));
+                        return Err(self.error(
+                            &nt,
+                            format!("invalid package name `{name}`: expected identifiers separated by dots"),
+                        ));
                     }
                     if !structs.is_empty() {
-                        return Err(self.error(
-                            &t,
-                            "`package` must come before the first struct".to_string(),
-                        ));
+                        return Err(self.error(&t, "`package` must come before the first struct".to_string()));
                     }
                     self.package = name;
                     self.expect_punct(';', "after the package name")?;
@@ -390,36 +341,30 @@ impl<'a> Parser<'a> {
                     return Err(self.error(&t, "`enum` is not supported (deprecated in LCM): use an integer member and `const` values".to_string()));
                 }
                 other => {
-                    return Err(self.error(
-                        &t,
-                        format!("expected `struct` or `package`, found {}", other.describe()),
-                    ));
+                    return Err(
+                        self.error(&t, format!("expected `struct` or `package`, found {}", other.describe()))
+                    );
                 }
             }
         }
-        Ok(LcmFile {
-            path: self.file.to_string(),
-            package: self.package.clone(),
-            structs,
-        })
+        Ok(LcmFile { path: self.file.to_string(), package: self.package.clone(), structs })
     }
 
     fn parse_struct(&mut self, struct_tok: &Token, doc: Option<String>) -> Result<Struct, Error> {
         let (word, nt) = self.expect_word("a struct name after `struct`")?;
         let name = match word.rsplit_once('.') {
-            Some((pkg, n)) => QualifiedName {
-                package: pkg.to_string(),
-                name: n.to_string(),
-            },
-            None => QualifiedName {
-                package: self.package.clone(),
-                name: word.clone(),
-            },
+            Some((pkg, n)) => QualifiedName { package: pkg.to_string(), name: n.to_string() },
+            None => QualifiedName { package: self.package.clone(), name: word.clone() },
         };
         if !is_identifier(&name.name)
             || !(name.package.is_empty() || name.package.split('.').all(is_identifier))
         {
-            return Err(self.error(&nt, format!("invalid struct name `{word}`: must start with [a-zA-Z_] and contain only [a-zA-Z0-9_]")));
+            return Err(self.error(
+                &nt,
+                format!(
+                    "invalid struct name `{word}`: must start with [a-zA-Z_] and contain only [a-zA-Z0-9_]"
+                ),
+            ));
         }
         self.expect_punct('{', &format!("after `struct {word}`"))?;
         let mut s = Struct {
@@ -442,10 +387,7 @@ impl<'a> Parser<'a> {
                 Kind::Eof => {
                     return Err(self.error(
                         &t,
-                        format!(
-                            "expected `}}` closing struct `{}`, found end of file",
-                            s.name.name
-                        ),
+                        format!("expected `}}` closing struct `{}`, found end of file", s.name.name),
                     ))
                 }
                 other => {
@@ -465,35 +407,27 @@ impl<'a> Parser<'a> {
 
     fn check_new_name(&self, s: &Struct, name: &str, t: &Token) -> Result<(), Error> {
         if !is_identifier(name) {
-            return Err(self.error(t, format!("invalid name `{name}`: must start with [a-zA-Z_] and contain only [a-zA-Z0-9_]")));
+            return Err(self.error(
+                t,
+                format!("invalid name `{name}`: must start with [a-zA-Z_] and contain only [a-zA-Z0-9_]"),
+            ));
         }
         if let Some(m) = s.members.iter().find(|m| m.name == name) {
             return Err(self.error(
                 t,
-                format!(
-                    "duplicate name `{name}` in struct `{}` (first declared at {})",
-                    s.name.name, m.pos
-                ),
+                format!("duplicate name `{name}` in struct `{}` (first declared at {})", s.name.name, m.pos),
             ));
         }
         if let Some(c) = s.constants.iter().find(|c| c.name == name) {
             return Err(self.error(
                 t,
-                format!(
-                    "duplicate name `{name}` in struct `{}` (first declared at {})",
-                    s.name.name, c.pos
-                ),
+                format!("duplicate name `{name}` in struct `{}` (first declared at {})", s.name.name, c.pos),
             ));
         }
         Ok(())
     }
 
-    fn parse_const(
-        &mut self,
-        s: &mut Struct,
-        const_tok: &Token,
-        prev_line: usize,
-    ) -> Result<(), Error> {
+    fn parse_const(&mut self, s: &mut Struct, const_tok: &Token, prev_line: usize) -> Result<(), Error> {
         let doc = Self::leading_comment(const_tok, prev_line);
         let (tyword, tt) = self.expect_word("a type after `const`")?;
         let ty = match Primitive::from_lcm_name(&tyword) {
@@ -511,10 +445,9 @@ impl<'a> Parser<'a> {
                 Kind::Word(_) => self.expect_word("a constant name")?,
                 _ => {
                     let t = self.next();
-                    return Err(self.error(
-                        &t,
-                        format!("expected a constant name, found {}", t.kind.describe()),
-                    ));
+                    return Err(
+                        self.error(&t, format!("expected a constant name, found {}", t.kind.describe()))
+                    );
                 }
             };
             self.check_new_name(s, &name, &nt)?;
@@ -525,22 +458,12 @@ impl<'a> Parser<'a> {
                 other => {
                     return Err(self.error(
                         &vt,
-                        format!(
-                            "expected a value for constant `{name}`, found {}",
-                            other.describe()
-                        ),
+                        format!("expected a value for constant `{name}`, found {}", other.describe()),
                     ))
                 }
             };
             let value = self.const_value(ty, &text, &vt)?;
-            s.constants.push(Const {
-                name,
-                ty,
-                value,
-                text,
-                comment: None,
-                pos: self.pos_of(&nt),
-            });
+            s.constants.push(Const { name, ty, value, text, comment: None, pos: self.pos_of(&nt) });
             let sep = self.next();
             match sep.kind {
                 Kind::Punct(',') => continue,
@@ -569,21 +492,17 @@ impl<'a> Parser<'a> {
     fn const_value(&self, ty: Primitive, text: &str, t: &Token) -> Result<ConstValue, Error> {
         match ty {
             Primitive::Float | Primitive::Double => {
-                let v: f64 = text.parse().map_err(|_| {
-                    self.error(
-                        t,
-                        format!("expected a floating-point value, found `{text}`"),
-                    )
-                })?;
+                let v: f64 = text
+                    .parse()
+                    .map_err(|_| self.error(t, format!("expected a floating-point value, found `{text}`")))?;
                 if ty == Primitive::Float && v.is_finite() && v.abs() > f32::MAX as f64 {
                     return Err(self.error(t, format!("value `{text}` out of range for float")));
                 }
                 Ok(ConstValue::Float(v))
             }
             _ => {
-                let v = parse_c_integer(text).ok_or_else(|| {
-                    self.error(t, format!("expected an integer value, found `{text}`"))
-                })?;
+                let v = parse_c_integer(text)
+                    .ok_or_else(|| self.error(t, format!("expected an integer value, found `{text}`")))?;
                 let (lo, hi): (i128, i128) = match ty {
                     Primitive::Int8 => (i8::MIN as i128, i8::MAX as i128),
                     Primitive::Int16 => (i16::MIN as i128, i16::MAX as i128),
@@ -593,10 +512,7 @@ impl<'a> Parser<'a> {
                 if v < lo || v > hi {
                     return Err(self.error(
                         t,
-                        format!(
-                            "integer value `{text}` out of bounds for {} ({lo}..={hi})",
-                            ty.lcm_name()
-                        ),
+                        format!("integer value `{text}` out of bounds for {} ({lo}..={hi})", ty.lcm_name()),
                     ));
                 }
                 Ok(ConstValue::Int(v as i64))
@@ -622,10 +538,7 @@ impl<'a> Parser<'a> {
                 other => {
                     return Err(self.error(
                         &nt,
-                        format!(
-                            "expected a member name after type `{tyword}`, found {}",
-                            other.describe()
-                        ),
+                        format!("expected a member name after type `{tyword}`, found {}", other.describe()),
                     ))
                 }
             };
@@ -690,10 +603,7 @@ impl<'a> Parser<'a> {
                 ref other => {
                     return Err(self.error(
                         &sep,
-                        format!(
-                            "expected `;` or `,` after member `{name}`, found {}",
-                            other.describe()
-                        ),
+                        format!("expected `;` or `,` after member `{name}`, found {}", other.describe()),
                     ))
                 }
             }
@@ -704,11 +614,6 @@ impl<'a> Parser<'a> {
 /// Parses the text of one `.lcm` file; `file` names it in error messages.
 pub fn parse_str(src: &str, file: &str) -> Result<LcmFile, Error> {
     let toks = lex(src, file)?;
-    let mut p = Parser {
-        toks,
-        i: 0,
-        file,
-        package: String::new(),
-    };
+    let mut p = Parser { toks, i: 0, file, package: String::new() };
     p.parse_file()
 }

@@ -37,20 +37,15 @@ pub struct Options {
 
 impl Default for Options {
     fn default() -> Self {
-        Options {
-            root: "crate".to_string(),
-            runtime: "crate".to_string(),
-            registry: true,
-        }
+        Options { root: "crate".to_string(), runtime: "crate".to_string(), registry: true }
     }
 }
 
 const KEYWORDS: &[&str] = &[
-    "as", "break", "const", "continue", "else", "enum", "extern", "false", "fn", "for", "if",
-    "impl", "in", "let", "loop", "match", "mod", "move", "mut", "pub", "ref", "return", "static",
-    "struct", "trait", "true", "type", "unsafe", "use", "where", "while", "async", "await", "dyn",
-    "abstract", "become", "box", "do", "final", "macro", "override", "priv", "typeof", "unsized",
-    "virtual", "yield", "try", "gen",
+    "as", "break", "const", "continue", "else", "enum", "extern", "false", "fn", "for", "if", "impl", "in",
+    "let", "loop", "match", "mod", "move", "mut", "pub", "ref", "return", "static", "struct", "trait",
+    "true", "type", "unsafe", "use", "where", "while", "async", "await", "dyn", "abstract", "become", "box",
+    "do", "final", "macro", "override", "priv", "typeof", "unsized", "virtual", "yield", "try", "gen",
 ];
 /// Keywords that cannot be raw identifiers.
 const NOT_RAW: &[&str] = &["self", "Self", "super", "crate", "_"];
@@ -157,30 +152,16 @@ impl Emitter<'_> {
                 TypeRef::Primitive(Primitive::Boolean) => "false".into(),
                 TypeRef::Primitive(Primitive::Float | Primitive::Double) => "0.0".into(),
                 TypeRef::Primitive(_) => "0".into(),
-                TypeRef::User(q) => format!(
-                    "<{} as ::core::default::Default>::default()",
-                    self.type_path(q)
-                ),
+                TypeRef::User(q) => format!("<{} as ::core::default::Default>::default()", self.type_path(q)),
             };
         }
         match &m.dims[level] {
             Dim::Variable { .. } => "::std::vec::Vec::new()".into(),
-            Dim::Fixed { .. } => format!(
-                "::core::array::from_fn(|_| {})",
-                self.default_expr(m, level + 1)
-            ),
+            Dim::Fixed { .. } => format!("::core::array::from_fn(|_| {})", self.default_expr(m, level + 1)),
         }
     }
 
-    fn emit_encode(
-        &self,
-        out: &mut String,
-        s: &Struct,
-        m: &Member,
-        expr: &str,
-        level: usize,
-        indent: usize,
-    ) {
+    fn emit_encode(&self, out: &mut String, s: &Struct, m: &Member, expr: &str, level: usize, indent: usize) {
         let pad = "    ".repeat(indent);
         let rt = self.rt();
         let tn = s.name.full();
@@ -210,10 +191,7 @@ impl Emitter<'_> {
         }
         if let Dim::Variable { member } = &m.dims[level] {
             let len = Self::as_i64(s, member, &format!("self.{}", rust_ident(member)));
-            let _ = writeln!(
-                out,
-                "{pad}if {len} < 0 || {expr}.len() as u64 != {len} as u64 {{"
-            );
+            let _ = writeln!(out, "{pad}if {len} < 0 || {expr}.len() as u64 != {len} as u64 {{");
             let _ = writeln!(
                 out,
                 "{pad}    return Err({rt}::EncodeError::LengthMismatch {{ type_name: {tn:?}, field: {:?}.into(), length_field: {member:?}, expected: {len}, actual: {expr}.len() }});",
@@ -292,10 +270,7 @@ impl Emitter<'_> {
             let _ = writeln!(b, "{pad}    let {v} = r.bytes({n}).map_err({fe})?;");
         } else {
             let inner = self.decode_expr(s, m, level + 1, indent + 2);
-            let _ = writeln!(
-                b,
-                "{pad}    let mut {v} = ::std::vec::Vec::with_capacity({n});"
-            );
+            let _ = writeln!(b, "{pad}    let mut {v} = ::std::vec::Vec::with_capacity({n});");
             let _ = writeln!(b, "{pad}    for _ in 0..{n} {{");
             let _ = writeln!(b, "{pad}        {v}.push({inner});");
             let _ = writeln!(b, "{pad}    }}");
@@ -331,10 +306,7 @@ impl Emitter<'_> {
         Self::doc(
             out,
             &pad,
-            &format!(
-                "LCM type `{tn}` (fingerprint `0x{fp:016x}`), generated from `{}`.",
-                s.pos.file
-            ),
+            &format!("LCM type `{tn}` (fingerprint `0x{fp:016x}`), generated from `{}`.", s.pos.file),
         );
         let _ = writeln!(out, "{pad}#[derive(Debug, Clone, PartialEq)]");
         let _ = writeln!(out, "{pad}#[allow(non_snake_case)]");
@@ -343,12 +315,7 @@ impl Emitter<'_> {
             if let Some(c) = &m.comment {
                 Self::doc(out, &format!("{pad}    "), c);
             }
-            let _ = writeln!(
-                out,
-                "{pad}    pub {}: {},",
-                rust_ident(&m.name),
-                self.member_type(m)
-            );
+            let _ = writeln!(out, "{pad}    pub {}: {},", rust_ident(&m.name), self.member_type(m));
         }
         let _ = writeln!(out, "{pad}}}\n");
 
@@ -363,12 +330,7 @@ impl Emitter<'_> {
                 Self::doc(
                     out,
                     &format!("{pad}    "),
-                    &format!(
-                        "`{} {} = {}` in the .lcm file.",
-                        c.ty.lcm_name(),
-                        c.name,
-                        c.text
-                    ),
+                    &format!("`{} {} = {}` in the .lcm file.", c.ty.lcm_name(), c.name, c.text),
                 );
                 let (ty, value) = match (c.ty, c.value) {
                     (Primitive::Float, ConstValue::Float(v)) => ("f32", float_literal(v, "f32")),
@@ -380,21 +342,10 @@ impl Emitter<'_> {
                             Primitive::Int32 => "i32",
                             _ => "i64",
                         };
-                        (
-                            t,
-                            if v == i64::MIN {
-                                "i64::MIN".to_string()
-                            } else {
-                                v.to_string()
-                            },
-                        )
+                        (t, if v == i64::MIN { "i64::MIN".to_string() } else { v.to_string() })
                     }
                 };
-                let _ = writeln!(
-                    out,
-                    "{pad}    pub const {}: {ty} = {value};",
-                    rust_ident(&c.name)
-                );
+                let _ = writeln!(out, "{pad}    pub const {}: {ty} = {value};", rust_ident(&c.name));
             }
             let _ = writeln!(out, "{pad}}}\n");
         }
@@ -405,12 +356,7 @@ impl Emitter<'_> {
         let _ = writeln!(out, "{pad}    fn default() -> Self {{");
         let _ = writeln!(out, "{pad}        Self {{");
         for m in &s.members {
-            let _ = writeln!(
-                out,
-                "{pad}            {}: {},",
-                rust_ident(&m.name),
-                self.default_expr(m, 0)
-            );
+            let _ = writeln!(out, "{pad}            {}: {},", rust_ident(&m.name), self.default_expr(m, 0));
         }
         let _ = writeln!(out, "{pad}        }}");
         let _ = writeln!(out, "{pad}    }}");
@@ -423,12 +369,7 @@ impl Emitter<'_> {
         let _ = writeln!(out, "{pad}    #[allow(unused_variables)]");
         let _ = writeln!(out, "{pad}    fn encode_body(&self, w: &mut {rt}::wire::Writer) -> ::core::result::Result<(), {rt}::EncodeError> {{");
         for m in &s.members {
-            let _ = writeln!(
-                out,
-                "{pad}        let m_{} = &self.{};",
-                m.name,
-                rust_ident(&m.name)
-            );
+            let _ = writeln!(out, "{pad}        let m_{} = &self.{};", m.name, rust_ident(&m.name));
             self.emit_encode(out, s, m, &format!("m_{}", m.name), 0, indent + 2);
         }
         let _ = writeln!(out, "{pad}        Ok(())");
@@ -449,12 +390,7 @@ impl Emitter<'_> {
         }
         let _ = writeln!(out, "{pad}        Ok(Self {{");
         for m in &s.members {
-            let _ = writeln!(
-                out,
-                "{pad}            {}: f_{},",
-                rust_ident(&m.name),
-                m.name
-            );
+            let _ = writeln!(out, "{pad}            {}: f_{},", rust_ident(&m.name), m.name);
         }
         let _ = writeln!(out, "{pad}        }})");
         let _ = writeln!(out, "{pad}    }}");
@@ -474,10 +410,7 @@ impl Emitter<'_> {
 
         // Json (also used when the type is nested in another)
         let _ = writeln!(out, "{pad}impl {rt}::wire::Json for {name} {{");
-        let _ = writeln!(
-            out,
-            "{pad}    fn to_json_value(&self) -> {rt}::wire::Value {{"
-        );
+        let _ = writeln!(out, "{pad}    fn to_json_value(&self) -> {rt}::wire::Value {{");
         let _ = writeln!(out, "{pad}        #[allow(unused_mut)]");
         let _ = writeln!(out, "{pad}        let mut o = {rt}::wire::Map::new();");
         for m in &s.members {
@@ -496,11 +429,7 @@ impl Emitter<'_> {
         );
         let fields: Vec<String> = s.members.iter().map(|m| format!("{:?}", m.name)).collect();
         let _ = writeln!(out, "{pad}        #[allow(unused_variables)]");
-        let _ = writeln!(
-            out,
-            "{pad}        let o = {rt}::wire::json_object(v, &[{}])?;",
-            fields.join(", ")
-        );
+        let _ = writeln!(out, "{pad}        let o = {rt}::wire::json_object(v, &[{}])?;", fields.join(", "));
         let _ = writeln!(out, "{pad}        Ok(Self {{");
         for m in &s.members {
             let _ = writeln!(
@@ -517,43 +446,29 @@ impl Emitter<'_> {
 
     fn emit_registry(&self, out: &mut String, types: &[(String, u64, String)]) {
         let rt = self.rt();
-        let _ = writeln!(
-            out,
-            "/// `(LCM type name, fingerprint)` of every generated type, sorted by name."
-        );
-        let _ = writeln!(
-            out,
-            "pub fn all_types() -> &'static [(&'static str, u64)] {{"
-        );
+        let _ = writeln!(out, "/// `(LCM type name, fingerprint)` of every generated type, sorted by name.");
+        let _ = writeln!(out, "pub fn all_types() -> &'static [(&'static str, u64)] {{");
         let _ = writeln!(out, "    &[");
         for (n, fp, _) in types {
             let _ = writeln!(out, "        ({n:?}, 0x{fp:016x}),");
         }
         let _ = writeln!(out, "    ]");
         let _ = writeln!(out, "}}\n");
-        let _ = writeln!(out, "/// The LCM type name that carries `fingerprint`, if it is one of the generated types.");
         let _ = writeln!(
             out,
-            "pub fn type_name_of(fingerprint: u64) -> ::core::option::Option<&'static str> {{"
+            "/// The LCM type name that carries `fingerprint`, if it is one of the generated types."
         );
-        let _ = writeln!(
-            out,
-            "    all_types().iter().find(|(_, f)| *f == fingerprint).map(|(n, _)| *n)"
-        );
+        let _ =
+            writeln!(out, "pub fn type_name_of(fingerprint: u64) -> ::core::option::Option<&'static str> {{");
+        let _ = writeln!(out, "    all_types().iter().find(|(_, f)| *f == fingerprint).map(|(n, _)| *n)");
         let _ = writeln!(out, "}}\n");
-        let _ = writeln!(
-            out,
-            "/// Decodes a message of any generated type, chosen by its fingerprint, into"
-        );
+        let _ = writeln!(out, "/// Decodes a message of any generated type, chosen by its fingerprint, into");
         let _ = writeln!(out, "/// `(type name, JSON of its fields)`.");
         let _ = writeln!(
             out,
             "pub fn decode_any(bytes: &[u8]) -> ::core::result::Result<(&'static str, {rt}::wire::Value), {rt}::DecodeError> {{"
         );
-        let _ = writeln!(
-            out,
-            "    let fingerprint = {rt}::wire::peek_fingerprint(bytes)?;"
-        );
+        let _ = writeln!(out, "    let fingerprint = {rt}::wire::peek_fingerprint(bytes)?;");
         let _ = writeln!(out, "    match fingerprint {{");
         for (n, fp, path) in types {
             let _ = writeln!(
@@ -568,7 +483,10 @@ impl Emitter<'_> {
         );
         let _ = writeln!(out, "    }}");
         let _ = writeln!(out, "}}\n");
-        let _ = writeln!(out, "/// Builds a message of the named type from JSON (as `decode_any` returns it) and encodes it.");
+        let _ = writeln!(
+            out,
+            "/// Builds a message of the named type from JSON (as `decode_any` returns it) and encodes it."
+        );
         let _ = writeln!(
             out,
             "pub fn encode_json(type_name: &str, value: &{rt}::wire::Value) -> ::core::result::Result<::std::vec::Vec<u8>, {rt}::EncodeError> {{"
@@ -580,10 +498,7 @@ impl Emitter<'_> {
                 "        {n:?} => {rt}::LcmMessage::encode(&<{path} as {rt}::LcmMessage>::from_json(value)?),"
             );
         }
-        let _ = writeln!(
-            out,
-            "        other => Err({rt}::EncodeError::UnknownType(other.into())),"
-        );
+        let _ = writeln!(out, "        other => Err({rt}::EncodeError::UnknownType(other.into())),");
         let _ = writeln!(out, "    }}");
         let _ = writeln!(out, "}}\n");
     }
@@ -639,11 +554,7 @@ pub fn emit(set: &TypeSet, opt: &Options) -> Result<String, Error> {
         node.structs.push(s);
     }
     let mut out = String::new();
-    let _ = writeln!(
-        out,
-        "// Generated by lcmgen from: {}. Do not edit.\n",
-        set.files().join(", ")
-    );
+    let _ = writeln!(out, "// Generated by lcmgen from: {}. Do not edit.\n", set.files().join(", "));
     fn walk(e: &Emitter<'_>, out: &mut String, node: &ModTree<'_>, indent: usize, package: &str) {
         for s in &node.structs {
             e.emit_struct(out, s, indent);
@@ -665,13 +576,7 @@ pub fn emit(set: &TypeSet, opt: &Options) -> Result<String, Error> {
     if opt.registry {
         let types: Vec<(String, u64, String)> = set
             .structs()
-            .map(|s| {
-                (
-                    s.name.full(),
-                    set.fingerprint(&s.name.full()).unwrap_or(0),
-                    e.type_path(&s.name),
-                )
-            })
+            .map(|s| (s.name.full(), set.fingerprint(&s.name.full()).unwrap_or(0), e.type_path(&s.name)))
             .collect();
         e.emit_registry(&mut out, &types);
     }

@@ -110,21 +110,11 @@ fn markdown(r: &IkBenchReport, clock: &str, command: &str) -> String {
     };
     row(&mut md, "**this crate, global** (both arms)", &r.global);
     for (arm, a) in &r.per_arm {
-        row(
-            &mut md,
-            &format!("this crate, global, {arm} arm"),
-            &a.global,
-        );
+        row(&mut md, &format!("this crate, global, {arm} arm"), &a.global);
     }
     let _ = writeln!(md, "| TRAC-IK (published) | 99.62 % | 0.43 ms | – | – |");
-    let _ = writeln!(
-        md,
-        "| KDL with random restarts (published) | 89.62 % | 1.02 ms | – | – |"
-    );
-    let _ = writeln!(
-        md,
-        "| KDL Newton–Raphson, joint limits (published) | 61.07 % | 2.21 ms | – | – |"
-    );
+    let _ = writeln!(md, "| KDL with random restarts (published) | 89.62 % | 1.02 ms | – | – |");
+    let _ = writeln!(md, "| KDL Newton–Raphson, joint limits (published) | 61.07 % | 2.21 ms | – | – |");
     let _ = writeln!(md);
     let _ = writeln!(
         md,
@@ -137,10 +127,7 @@ fn markdown(r: &IkBenchReport, clock: &str, command: &str) -> String {
     for (arm, a) in &r.per_arm {
         row(&mut md, &format!("tracking, {arm} arm"), &a.tracking);
     }
-    let _ = writeln!(
-        md,
-        "\nThe published figures were measured by their authors on their own machine."
-    );
+    let _ = writeln!(md, "\nThe published figures were measured by their authors on their own machine.");
     md
 }
 
@@ -180,7 +167,10 @@ pub fn run(a: IkArgs) -> anyhow::Result<()> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let mut per_arm = serde_json::Map::new();
     for (arm, s) in &report.per_arm {
-        per_arm.insert(arm.to_string(), serde_json::json!({"global": stats_json(&s.global), "tracking": stats_json(&s.tracking)}));
+        per_arm.insert(
+            arm.to_string(),
+            serde_json::json!({"global": stats_json(&s.global), "tracking": stats_json(&s.tracking)}),
+        );
     }
     let json = serde_json::json!({
         "global": stats_json(&report.global),
@@ -218,11 +208,6 @@ pub fn run(a: IkArgs) -> anyhow::Result<()> {
         100.0 * report.tracking.solve_rate,
         report.tracking.median_ms
     )?;
-    writeln!(
-        out,
-        "wrote {} and {}",
-        json_path.display(),
-        md_path.display()
-    )?;
+    writeln!(out, "wrote {} and {}", json_path.display(), md_path.display())?;
     Ok(())
 }

@@ -35,25 +35,17 @@ pub struct OrientationArgs {
 pub fn run(a: OrientationArgs) -> anyhow::Result<()> {
     anyhow::ensure!(a.n >= 1, "--n must be at least 1");
     anyhow::ensure!(a.k >= 1, "--k must be at least 1");
-    let mut cfg = BenchConfig {
-        n: a.n,
-        k: a.k,
-        seed: a.seed,
-        ..BenchConfig::default()
-    };
+    let mut cfg = BenchConfig { n: a.n, k: a.k, seed: a.seed, ..BenchConfig::default() };
     cfg.cdsp.refine_iterations = a.refine;
-    let data = learner::synthetic::generate(&cfg.synthetic())
-        .context("generating the synthetic data set")?;
+    let data = learner::synthetic::generate(&cfg.synthetic()).context("generating the synthetic data set")?;
     for sub in ["dataset", "cdsp", "odmp"] {
         std::fs::create_dir_all(a.out.join(sub))
             .with_context(|| format!("creating {}", a.out.join(sub).display()))?;
     }
     let bar = indicatif::ProgressBar::new(data.len() as u64);
     bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{msg} [{bar:40}] {pos}/{len} ({elapsed}, eta {eta})",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        indicatif::ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} ({elapsed}, eta {eta})")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     bar.set_message("orientation");
     let start = Instant::now();
@@ -63,10 +55,8 @@ pub fn run(a: OrientationArgs) -> anyhow::Result<()> {
     for (i, demo) in data.iter().enumerate() {
         demo.write_csv(&a.out.join("dataset").join(format!("traj_{i}.csv")))?;
         let run = bench_one(demo, &cfg, &mut clock).with_context(|| format!("trajectory {i}"))?;
-        run.cdsp_rollout
-            .write_csv(&a.out.join("cdsp").join(format!("repro_{i}.csv")))?;
-        run.odmp_rollout
-            .write_csv(&a.out.join("odmp").join(format!("repro_{i}.csv")))?;
+        run.cdsp_rollout.write_csv(&a.out.join("cdsp").join(format!("repro_{i}.csv")))?;
+        run.odmp_rollout.write_csv(&a.out.join("odmp").join(format!("repro_{i}.csv")))?;
         certificates.push(run.model.certificate.clone());
         bar.set_message(format!(
             "cdsp {:.2e} / odmp {:.2e} rad",
@@ -91,10 +81,7 @@ pub fn run(a: OrientationArgs) -> anyhow::Result<()> {
         a.refine,
         a.out.display()
     );
-    std::fs::write(
-        a.out.join("orientation.md"),
-        markdown(&report, &runs, &command),
-    )?;
+    std::fs::write(a.out.join("orientation.md"), markdown(&report, &runs, &command))?;
     write_plots(&a.out, &data[0], &runs[0])?;
     println!("{}", markdown(&report, &runs, &command));
     Ok(())

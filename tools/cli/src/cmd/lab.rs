@@ -89,7 +89,10 @@ impl Drop for Proc {
 fn spawn(bin_dir: &Path, name: &str, args: &[String], logs: &Path) -> anyhow::Result<Proc> {
     let exe = bin_dir.join(name);
     if !exe.exists() {
-        bail!("node binary {} is missing: build it with `cargo build --release --workspace` (tools/lab does)", exe.display());
+        bail!(
+            "node binary {} is missing: build it with `cargo build --release --workspace` (tools/lab does)",
+            exe.display()
+        );
     }
     let log = std::fs::File::create(logs.join(format!("{name}.log")))?;
     let child = Command::new(&exe)
@@ -173,12 +176,27 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
     };
     let tasks = a.tasks.join(",");
     let mut procs = vec![
-        spawn(&bin_dir, "demo_logger", &with(&["--dataset".into(), out.join("demos").display().to_string()], s(1)), &logs)?,
-        spawn(&bin_dir, "trainer", &with(&["--models".into(), out.join("models").display().to_string()], s(2)), &logs)?,
+        spawn(
+            &bin_dir,
+            "demo_logger",
+            &with(&["--dataset".into(), out.join("demos").display().to_string()], s(1)),
+            &logs,
+        )?,
+        spawn(
+            &bin_dir,
+            "trainer",
+            &with(&["--models".into(), out.join("models").display().to_string()], s(2)),
+            &logs,
+        )?,
         spawn(&bin_dir, "pose_generator", &with(&[], s(3)), &logs)?,
     ];
     if a.record {
-        procs.push(spawn(&bin_dir, "session_recorder", &with(&["--out".into(), out.join("session.recorded.lcmlog").display().to_string()], s(4)), &logs)?);
+        procs.push(spawn(
+            &bin_dir,
+            "session_recorder",
+            &with(&["--out".into(), out.join("session.recorded.lcmlog").display().to_string()], s(4)),
+            &logs,
+        )?);
     }
     let mut dem_args = vec![
         "--tasks".into(),
@@ -245,7 +263,11 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
             if let Some(s) = p.child.try_wait()? {
                 if !s.success() {
                     bar.finish_and_clear();
-                    bail!("node {} exited with {s}; see {}", p.name, logs.join(format!("{}.log", p.name)).display());
+                    bail!(
+                        "node {} exited with {s}; see {}",
+                        p.name,
+                        logs.join(format!("{}.log", p.name)).display()
+                    );
                 }
             }
         }
@@ -256,7 +278,10 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
     }
     // Followers end with the session in lockstep; live nodes are stopped.
     let end = Instant::now() + Duration::from_secs(10);
-    while procs.iter_mut().any(|p| matches!(p.child.try_wait(), Ok(None))) && Instant::now() < end && !a.realtime {
+    while procs.iter_mut().any(|p| matches!(p.child.try_wait(), Ok(None)))
+        && Instant::now() < end
+        && !a.realtime
+    {
         std::thread::sleep(Duration::from_millis(50));
     }
     drop(procs);
@@ -266,8 +291,13 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
     let _ = logger.child.wait();
 
     // 4. The report.
-    let text = std::fs::read_to_string(&results)
-        .with_context(|| format!("the demonstrator wrote no results ({}); see {}", results.display(), logs.join("demonstrator.log").display()))?;
+    let text = std::fs::read_to_string(&results).with_context(|| {
+        format!(
+            "the demonstrator wrote no results ({}); see {}",
+            results.display(),
+            logs.join("demonstrator.log").display()
+        )
+    })?;
     let raw: serde_json::Value = serde_json::from_str(&text)?;
     let reports: Vec<TaskReport> = raw["tasks"]
         .as_array()
@@ -289,7 +319,11 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
         eprintln!("warning: plots not written: {e:#}");
     }
     println!("{md}");
-    eprintln!("cdsp lab: {wall:.1} s; report in {}, LCM log in {}", out.join("report.md").display(), log_path.display());
+    eprintln!(
+        "cdsp lab: {wall:.1} s; report in {}, LCM log in {}",
+        out.join("report.md").display(),
+        log_path.display()
+    );
     Ok(())
 }
 
@@ -372,7 +406,9 @@ fn report_md(r: &serde_json::Value, a: &LabArgs) -> String {
         .flatten()
         .flat_map(|t| {
             let name = t["name"].as_str().unwrap_or("").to_string();
-            t["failures"].as_array().cloned().unwrap_or_default().into_iter().map(move |f| format!("- {name} trial {}: {}", f["trial"], f["reason"].as_str().unwrap_or("")))
+            t["failures"].as_array().cloned().unwrap_or_default().into_iter().map(move |f| {
+                format!("- {name} trial {}: {}", f["trial"], f["reason"].as_str().unwrap_or(""))
+            })
         })
         .collect();
     if !fails.is_empty() {

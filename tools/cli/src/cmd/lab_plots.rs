@@ -17,8 +17,10 @@ pub fn plot_all(dir: &Path, tasks: &[String]) -> anyhow::Result<()> {
         if !model_path.exists() {
             continue;
         }
-        let model = PoseModel::load(&model_path).with_context(|| format!("loading {}", model_path.display()))?;
-        let demos = nodes::lab::demo_logger::load_all(&dir.join("demos"), task).map_err(anyhow::Error::msg)?;
+        let model =
+            PoseModel::load(&model_path).with_context(|| format!("loading {}", model_path.display()))?;
+        let demos =
+            nodes::lab::demo_logger::load_all(&dir.join("demos"), task).map_err(anyhow::Error::msg)?;
         let goal = model.goal();
         let mut pairs = Vec::new();
         for d in &demos {
@@ -48,9 +50,16 @@ fn plot_3d(path: &Path, task: &str, pairs: &[Pair<'_>]) -> anyhow::Result<()> {
     }
     let pad = |i: usize| 0.05 * (hi[i] - lo[i]).max(1e-3);
     let mut chart = ChartBuilder::on(&root)
-        .caption(format!("{task}: demonstrations (red) and reproductions (blue), base frame [m]"), ("sans-serif", 20))
+        .caption(
+            format!("{task}: demonstrations (red) and reproductions (blue), base frame [m]"),
+            ("sans-serif", 20),
+        )
         .margin(20)
-        .build_cartesian_3d((lo[0] - pad(0))..(hi[0] + pad(0)), (lo[2] - pad(2))..(hi[2] + pad(2)), (lo[1] - pad(1))..(hi[1] + pad(1)))?;
+        .build_cartesian_3d(
+            (lo[0] - pad(0))..(hi[0] + pad(0)),
+            (lo[2] - pad(2))..(hi[2] + pad(2)),
+            (lo[1] - pad(1))..(hi[1] + pad(1)),
+        )?;
     chart.with_projection(|mut p| {
         p.pitch = 0.5;
         p.yaw = 0.7;
@@ -59,8 +68,14 @@ fn plot_3d(path: &Path, task: &str, pairs: &[Pair<'_>]) -> anyhow::Result<()> {
     });
     chart.configure_axes().draw()?;
     for (d, r) in pairs {
-        chart.draw_series(LineSeries::new(d.position.iter().map(|p| (p[0], p[2], p[1])), RED.mix(0.8).stroke_width(2)))?;
-        chart.draw_series(LineSeries::new(r.iter().map(|s| (s.position[0], s.position[2], s.position[1])), BLUE.stroke_width(2)))?;
+        chart.draw_series(LineSeries::new(
+            d.position.iter().map(|p| (p[0], p[2], p[1])),
+            RED.mix(0.8).stroke_width(2),
+        ))?;
+        chart.draw_series(LineSeries::new(
+            r.iter().map(|s| (s.position[0], s.position[2], s.position[1])),
+            BLUE.stroke_width(2),
+        ))?;
     }
     root.present()?;
     Ok(())
@@ -74,7 +89,14 @@ fn plot_quat(path: &Path, task: &str, pairs: &[Pair<'_>]) -> anyhow::Result<()> 
     let tmax = pairs.iter().map(|(_, r)| r.last().map_or(0.0, |s| s.t)).fold(1.0, f64::max);
     for (c, area) in areas.iter().enumerate() {
         let mut chart = ChartBuilder::on(area)
-            .caption(if c == 0 { format!("{task}: quaternion components, demonstrations (red) and reproductions (blue)") } else { String::new() }, ("sans-serif", 16))
+            .caption(
+                if c == 0 {
+                    format!("{task}: quaternion components, demonstrations (red) and reproductions (blue)")
+                } else {
+                    String::new()
+                },
+                ("sans-serif", 16),
+            )
             .margin(8)
             .x_label_area_size(25)
             .y_label_area_size(50)
@@ -82,9 +104,16 @@ fn plot_quat(path: &Path, task: &str, pairs: &[Pair<'_>]) -> anyhow::Result<()> 
         chart.configure_mesh().y_desc(names[c]).x_desc("t [s]").draw()?;
         for (d, r) in pairs {
             // Put the reproduction on the demonstration's hemisphere for display.
-            let sign = if Quat::from_array(d.orientation[0]).dot(&r[0].orientation) < 0.0 { -1.0 } else { 1.0 };
-            chart.draw_series(LineSeries::new(d.t.iter().zip(&d.orientation).map(|(t, q)| (*t, q[c])), RED.mix(0.7)))?;
-            chart.draw_series(LineSeries::new(r.iter().map(|s| (s.t, sign * s.orientation.to_array()[c])), BLUE.stroke_width(2)))?;
+            let sign =
+                if Quat::from_array(d.orientation[0]).dot(&r[0].orientation) < 0.0 { -1.0 } else { 1.0 };
+            chart.draw_series(LineSeries::new(
+                d.t.iter().zip(&d.orientation).map(|(t, q)| (*t, q[c])),
+                RED.mix(0.7),
+            ))?;
+            chart.draw_series(LineSeries::new(
+                r.iter().map(|s| (s.t, sign * s.orientation.to_array()[c])),
+                BLUE.stroke_width(2),
+            ))?;
         }
     }
     root.present()?;

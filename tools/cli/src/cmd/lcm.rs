@@ -28,17 +28,11 @@ pub enum LcmCommand {
 /// The lines `cdsp lcm types` prints.
 pub fn type_lines(lcm_dir: Option<&std::path::Path>) -> anyhow::Result<Vec<String>> {
     let mut list: Vec<(String, u64)> = match lcm_dir {
-        None => lcmtypes::all_types()
-            .iter()
-            .map(|(n, f)| (n.to_string(), *f))
-            .collect(),
+        None => lcmtypes::all_types().iter().map(|(n, f)| (n.to_string(), *f)).collect(),
         Some(dir) => lcmgen::TypeSet::load_dirs(&[dir])?.list(),
     };
     list.sort();
-    Ok(list
-        .into_iter()
-        .map(|(n, f)| format!("{n} 0x{f:016x}"))
-        .collect())
+    Ok(list.into_iter().map(|(n, f)| format!("{n} 0x{f:016x}")).collect())
 }
 
 pub fn run(c: LcmCommand) -> anyhow::Result<()> {
@@ -62,10 +56,12 @@ mod tests {
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../lcmtypes/lcm");
         let compiled = type_lines(None).unwrap();
         assert_eq!(compiled, type_lines(Some(&dir)).unwrap());
-        assert!(compiled
-            .iter()
-            .any(|l| l.starts_with("cdsp.joint_state_t 0x")
-                && l.len() == "cdsp.joint_state_t 0x".len() + 16));
+        assert!(
+            compiled
+                .iter()
+                .any(|l| l.starts_with("cdsp.joint_state_t 0x")
+                    && l.len() == "cdsp.joint_state_t 0x".len() + 16)
+        );
         let mut sorted = compiled.clone();
         sorted.sort();
         assert_eq!(compiled, sorted);

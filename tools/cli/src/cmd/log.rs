@@ -30,11 +30,8 @@ pub enum LogCommand {
 
 /// One event as a JSON line; undecodable payloads are marked, never fatal.
 pub fn event_json(ev: &LogEvent) -> String {
-    let head = format!(
-        "{{\"utime\":{},\"channel\":{}",
-        ev.timestamp,
-        serde_json::Value::String(ev.channel.clone())
-    );
+    let head =
+        format!("{{\"utime\":{},\"channel\":{}", ev.timestamp, serde_json::Value::String(ev.channel.clone()));
     match lcmtypes::decode_any(&ev.data) {
         Ok((ty, msg)) => format!("{head},\"type\":\"{ty}\",\"msg\":{msg}}}"),
         Err(e) => format!(
@@ -70,7 +67,9 @@ pub fn run(cmd: LogCommand) -> anyhow::Result<()> {
                 n += 1;
                 first = first.min(ev.timestamp);
                 last = last.max(ev.timestamp);
-                let ty = lcmtypes::decode_any(&ev.data).map(|(t, _)| t.to_string()).unwrap_or_else(|_| "(undecodable)".into());
+                let ty = lcmtypes::decode_any(&ev.data)
+                    .map(|(t, _)| t.to_string())
+                    .unwrap_or_else(|_| "(undecodable)".into());
                 let e = per.entry(ev.channel).or_default();
                 e.0 += 1;
                 e.1 += ev.data.len() as u64;

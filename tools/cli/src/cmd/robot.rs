@@ -54,17 +54,14 @@ fn numbers(what: &str, text: &str) -> anyhow::Result<Vec<f64>> {
     text.split(',')
         .map(|s| {
             let s = s.trim();
-            s.parse::<f64>()
-                .with_context(|| format!("{what}: {s:?} is not a number"))
+            s.parse::<f64>().with_context(|| format!("{what}: {s:?} is not a number"))
         })
         .collect()
 }
 
 fn json_array(v: &[f64]) -> String {
-    let items: Vec<String> = v
-        .iter()
-        .map(|x| serde_json::to_string(x).unwrap_or_else(|_| "null".into()))
-        .collect();
+    let items: Vec<String> =
+        v.iter().map(|x| serde_json::to_string(x).unwrap_or_else(|_| "null".into())).collect();
     format!("[{}]", items.join(","))
 }
 
@@ -87,40 +84,20 @@ pub fn run(c: RobotCommand) -> anyhow::Result<()> {
             let v = numbers("--pose", &a.pose)?;
             let target = if a.position_only {
                 if v.len() != 3 {
-                    bail!(
-                        "--pose with --position-only needs 3 numbers x,y,z, got {}",
-                        v.len()
-                    );
+                    bail!("--pose with --position-only needs 3 numbers x,y,z, got {}", v.len());
                 }
                 let p = Pose::from_slices(&v, &[1.0, 0.0, 0.0, 0.0])?;
                 IkTarget::Position(p.position)
             } else {
                 IkTarget::Pose(Pose::from_xyz_wxyz(&v)?)
             };
-            let seed = a
-                .seed
-                .as_deref()
-                .map(|s| numbers("--seed", s))
-                .transpose()?;
-            let req = IkRequest {
-                target,
-                seed_mode: SeedMode::Auto,
-                user_seed: seed,
-                current: None,
-            };
+            let seed = a.seed.as_deref().map(|s| numbers("--seed", s)).transpose()?;
+            let req = IkRequest { target, seed_mode: SeedMode::Auto, user_seed: seed, current: None };
             let model = baxter.arm(arm);
             let resp = model
-                .ik_request(
-                    &req,
-                    &mut AttemptBudget::new(a.attempts.max(1)),
-                    &IkOptions::default(),
-                )
+                .ik_request(&req, &mut AttemptBudget::new(a.attempts.max(1)), &IkOptions::default())
                 .context("inverse kinematics")?;
-            writeln!(
-                std::io::stdout(),
-                "{{\"joints\":{}}}",
-                json_array(&resp.solution.q)
-            )?;
+            writeln!(std::io::stdout(), "{{\"joints\":{}}}", json_array(&resp.solution.q))?;
         }
     }
     Ok(())

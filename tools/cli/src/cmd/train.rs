@@ -44,11 +44,7 @@ pub struct RolloutArgs {
 }
 
 pub fn run_train(a: TrainArgs) -> anyhow::Result<()> {
-    let raw = a
-        .demos
-        .iter()
-        .map(|p| learner::demo::read_csv(p))
-        .collect::<Result<Vec<_>, _>>()?;
+    let raw = a.demos.iter().map(|p| learner::demo::read_csv(p)).collect::<Result<Vec<_>, _>>()?;
     let set = learner::demo::preprocess(raw)?;
     for w in &set.warnings {
         eprintln!("warning: {w}");
