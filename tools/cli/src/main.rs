@@ -18,7 +18,7 @@ enum Command {
     /// LCM message types: list them with their fingerprints.
     #[command(subcommand)]
     Lcm(cmd::lcm::LcmCommand),
-    /// LCM log files: print, inspect.
+    /// LCM log files: print, inspect, compare, cut.
     #[command(subcommand)]
     Log(cmd::log::LogCommand),
     /// Benchmarks (LASA, orientation, IK); each writes JSON + Markdown into --out.
@@ -45,7 +45,11 @@ fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Lcm(c) => cmd::lcm::run(c),
-        Command::Log(c) => cmd::log::run(c),
+        // `cdsp log` exits 2 on an error, as `cdsp log diff` must (1 there means "different").
+        Command::Log(c) => cmd::log::run(c).or_else(|e| {
+            eprintln!("Error: {e:#}");
+            std::process::exit(2)
+        }),
         Command::Bench(c) => cmd::bench::run(c),
         Command::Train(a) => cmd::train::run_train(a),
         Command::Rollout(a) => cmd::train::run_rollout(a),

@@ -59,7 +59,7 @@ fn channels(out: &Path, log: &str) -> BTreeMap<String, Vec<Vec<u8>>> {
     let mut m: BTreeMap<String, Vec<Vec<u8>>> = BTreeMap::new();
     for e in EventLog::open(out.join(log)).unwrap().read_all().unwrap() {
         // Start-up handshakes depend on process start timing; everything from tick 0 on counts.
-        let skip = matches!(e.channel.as_str(), "SIM_ACK" | "LAB_LOGGER_PROBE" | "LCM_SELF_TEST")
+        let skip = matches!(e.channel.as_str(), "SIM_ACK" | "LCM_LOGGER_PROBE" | "LCM_SELF_TEST")
             || (e.channel == "SIM_CLOCK"
                 && lcmtypes::cdsp::SimClock::decode(&e.data).map(|c| c.tick < 0).unwrap_or(true));
         if !skip {

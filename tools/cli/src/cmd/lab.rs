@@ -155,7 +155,9 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
     let lcm = Arc::new(Lcm::new(&url)?);
     let t = Instant::now();
     while std::fs::metadata(&log_path).map(|m| m.len() == 0).unwrap_or(true) {
-        lcm.publish("LAB_LOGGER_PROBE", b"probe")?;
+        // In LCM's namespace: how many probes get recorded depends on start-up timing, and
+        // `cdsp log diff` leaves LCM's channels out by rule (cmd::log_filter::is_lcm_reserved).
+        lcm.publish("LCM_LOGGER_PROBE", b"probe")?;
         std::thread::sleep(Duration::from_millis(50));
         if t.elapsed() > Duration::from_secs(15) {
             bail!("lcm-logger recorded nothing within 15 s on {url}: is multicast routable? (ip route add 224.0.0.0/4 dev lo)");

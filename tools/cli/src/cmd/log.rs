@@ -4,9 +4,15 @@
 //! `{"utime":…,"channel":…,"type":"cdsp.joint_state_t","msg":{…}}`, decoding our types by
 //! fingerprint; an event it cannot decode is printed with `"type":null` and an `"error"` instead
 //! of stopping the listing. `cdsp log info FILE` summarises channels, types and the time span.
+//! `cat` selects with `--channel REGEX`, `--from`/`--to`, `--trial N` ([`super::log_filter`]);
+//! `cdsp log slice` writes such a selection as a new log ([`super::log_slice`]) and
+//! `cdsp log diff A B` compares two logs ([`super::log_diff`]). Every one of them reads through
+//! [`super::log_read`], so a file that is not a complete log is an error naming the byte offset
+//! where it stops making sense (exit status 2); `--lenient` reads what it can and warns.
 
-use anyhow::Context as _;
-use nodes::lcm::eventlog::{EventLog, LogEvent};
+use super::log_filter::{self, SelectArgs};
+use super::log_read::LogReader;
+use nodes::lcm::eventlog::LogEvent;
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::PathBuf;
@@ -17,15 +23,24 @@ pub enum LogCommand {
     Cat {
         /// The LCM log file.
         file: PathBuf,
-        /// Only events on this channel (exact name; repeatable).
+        #[command(flatten)]
+        select: SelectArgs,
+        /// Print what can be read of a damaged log (the skipped byte ranges go to stderr).
         #[arg(long)]
-        channel: Vec<String>,
+        lenient: bool,
     },
     /// Per-channel counts, types and the time span of a log.
     Info {
         /// The LCM log file.
         file: PathBuf,
+        /// Summarise what can be read of a damaged log (the skipped byte ranges go to stderr).
+        #[arg(long)]
+        lenient: bool,
     },
+    /// Compare two logs channel by channel: exit 0 identical, 1 different, 2 on an error.
+    Diff(super::log_diff::DiffArgs),
+    /// Write a selection of a log (a trial, a time window, channels) as a new log.
+    Slice(super::log_slice::SliceArgs),
 }
 
 /// One event as a JSON line; undecodable payloads are marked, never fatal.
@@ -44,26 +59,25 @@ pub fn event_json(ev: &LogEvent) -> String {
 
 pub fn run(cmd: LogCommand) -> anyhow::Result<()> {
     match cmd {
-        LogCommand::Cat { file, channel } => {
-            let mut log = EventLog::open(&file)?;
+        LogCommand::Cat { file, select, lenient } => {
+            let sel = log_filter::prepare(&file, &select, lenient)?;
             let stdout = std::io::stdout();
             let mut out = std::io::BufWriter::new(stdout.lock());
-            while let Some(ev) = log.read_next()? {
-                if !channel.is_empty() && !channel.contains(&ev.channel) {
-                    continue;
-                }
-                if writeln!(out, "{}", event_json(&ev)).is_err() {
-                    return Ok(()); // downstream closed (e.g. `| head`)
-                }
-            }
+            let damage = log_filter::scan(&file, &sel, lenient, |_, _, ev, keep| {
+                // A closed downstream (e.g. `| head`) ends the listing.
+                Ok(!keep || writeln!(out, "{}", event_json(&ev)).is_ok())
+            })?;
             out.flush().ok();
+            log_filter::warn_damage(&file, &damage);
             Ok(())
         }
-        LogCommand::Info { file } => {
-            let mut log = EventLog::open(&file)?;
+        LogCommand::Diff(a) => super::log_diff::run(a),
+        LogCommand::Slice(a) => super::log_slice::run(a),
+        LogCommand::Info { file, lenient } => {
+            let mut log = LogReader::open(&file, lenient)?;
             let mut per: BTreeMap<String, (u64, u64, BTreeMap<String, u64>)> = BTreeMap::new();
             let (mut first, mut last, mut n) = (i64::MAX, i64::MIN, 0u64);
-            while let Some(ev) = log.read_next().with_context(|| format!("reading {}", file.display()))? {
+            while let Some((_, ev)) = log.next_event()? {
                 n += 1;
                 first = first.min(ev.timestamp);
                 last = last.max(ev.timestamp);
@@ -75,6 +89,7 @@ pub fn run(cmd: LogCommand) -> anyhow::Result<()> {
                 e.1 += ev.data.len() as u64;
                 *e.2.entry(ty).or_default() += 1;
             }
+            log_filter::warn_damage(&file, log.damage());
             if n == 0 {
                 println!("{}: no events", file.display());
                 return Ok(());
