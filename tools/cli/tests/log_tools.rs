@@ -146,6 +146,9 @@ fn same_seed_sessions_are_identical_and_lcm_s_own_channels_stay_out_by_rule() {
     assert_eq!(code, 1);
     assert_eq!(r["first_divergence"]["channel"], "LCM_SELF_TEST");
     assert_eq!(r["first_divergence"]["index"], 1, "b's second self-test has no partner in a");
+    assert_eq!(r["first_divergence"]["only_in"], "b");
+    assert!(r["first_divergence"]["field"].is_null());
+    assert_eq!(r["first_divergence"]["b"], "(13 undecodable bytes)");
     // The table says the same.
     let out = cdsp(&["log", "diff", p(&a), p(&a2)]);
     assert_eq!(out.status.code(), Some(0));

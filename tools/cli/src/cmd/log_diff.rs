@@ -123,8 +123,16 @@ fn difference_json(d: &Difference) -> Value {
         "field": d.field,
         "a": d.a,
         "b": d.b,
+        "only_in": d.only_in.map(side_name),
         "fields_differing": d.fields_differing,
     })
+}
+
+fn side_name(s: Side) -> &'static str {
+    match s {
+        Side::A => "a",
+        Side::B => "b",
+    }
 }
 
 /// The `--json` object.
@@ -154,7 +162,15 @@ pub fn report_json(r: &DiffReport, a: &Path, b: &Path) -> Value {
         .map(|(c, (why, na, nb))| (c.clone(), json!({"a": na, "b": nb, "why": excluded_text(*why)})))
         .collect();
     let first = r.first_divergence.as_ref().map(|(c, d)| {
-        json!({"channel": c, "index": d.index, "utime": d.utime, "field": d.field, "a": d.a, "b": d.b})
+        json!({
+            "channel": c,
+            "index": d.index,
+            "utime": d.utime,
+            "field": d.field,
+            "a": d.a,
+            "b": d.b,
+            "only_in": d.only_in.map(side_name),
+        })
     });
     json!({
         "a": a.display().to_string(),
@@ -202,7 +218,7 @@ fn describe(d: &Difference) -> String {
             };
             format!("#{} utime {}: {f}: a {} b {}{more}", d.index, d.utime, short(&d.a), short(&d.b))
         }
-        None => format!("#{} utime {}: only in {}", d.index, d.utime, if d.a.is_null() { "b" } else { "a" }),
+        None => format!("#{} utime {}: only in {}", d.index, d.utime, d.only_in.map_or("?", side_name)),
     }
 }
 

@@ -233,9 +233,12 @@ pub struct Difference {
     pub utime: i64,
     /// The first differing field; `None`: the message exists in one log only.
     pub field: Option<String>,
-    /// The field's values (the whole decoded message, or null, when only one log has it).
+    /// The field's values; when only one log has the message, that side holds the whole decoded
+    /// message (a string saying how many bytes, if it does not decode) and the other null.
     pub a: Value,
     pub b: Value,
+    /// The log that has the message when the other does not.
+    pub only_in: Option<Side>,
     /// How many fields differ.
     pub fields_differing: usize,
     /// Its position among all events of log a (of log b for a message only b has): orders the
@@ -346,14 +349,18 @@ impl Differ {
             for (s, pending) in st.pending.iter_mut().enumerate() {
                 let extra = pending.len() as u64;
                 if let Some((pos, ev)) = pending.front() {
-                    let msg = decoded(ev).map(|(_, v)| v).unwrap_or(Value::Null);
-                    let (a, b) = if s == 0 { (msg, Value::Null) } else { (Value::Null, msg) };
+                    let msg = decoded(ev)
+                        .map(|(_, v)| v)
+                        .unwrap_or_else(|_| json!(format!("({} undecodable bytes)", ev.data.len())));
+                    let (a, b, side) =
+                        if s == 0 { (msg, Value::Null, Side::A) } else { (Value::Null, msg, Side::B) };
                     st.diff.first.get_or_insert(Difference {
                         index: st.paired,
                         utime: utime_of(ev),
                         field: None,
                         a,
                         b,
+                        only_in: Some(side),
                         fields_differing: 0,
                         position: *pos,
                     });
@@ -432,6 +439,7 @@ fn compare_pair(
         field: Some(fd.field),
         a: fd.a,
         b: fd.b,
+        only_in: None,
         fields_differing: fd.count,
         position,
     })
@@ -588,8 +596,13 @@ mod tests {
         let a = &r.channels["A"];
         assert_eq!((a.a, a.b, a.differing), (1, 0, 1));
         let f = a.first.as_ref().unwrap();
-        assert_eq!((f.index, f.field.clone(), f.b.clone()), (0, None, Value::Null));
+        assert_eq!((f.index, f.field.clone(), f.b.clone(), f.only_in), (0, None, Value::Null, Some(Side::A)));
         assert_eq!(f.a["plan_id"], 1);
+        let b = r.channels["B"].first.as_ref().unwrap();
+        assert_eq!(
+            (b.only_in, b.a.clone(), b.b.clone()),
+            (Some(Side::B), Value::Null, json!("(1 undecodable bytes)"))
+        );
         assert_eq!(r.channels["B"].first.as_ref().unwrap().index, 1, "b has one more");
         assert_eq!(r.first_divergence.as_ref().unwrap().0, "J", "earliest in log a");
         assert!(r.channels.contains_key("LCM_SELF_TEST"), "--all-channels compares LCM's own");
