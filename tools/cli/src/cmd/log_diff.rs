@@ -66,35 +66,25 @@ impl DiffArgs {
 
 /// Reads both logs and compares them.
 pub fn diff_files(a: &Path, b: &Path, opts: DiffOptions, lenient: bool) -> anyhow::Result<DiffReport> {
-    let mut ra = LogReader::open(a, lenient)?;
-    let mut rb = LogReader::open(b, lenient)?;
+    // Per log: its reader, its side, how many events it gave, whether it ended.
+    let mut logs = [
+        (LogReader::open(a, lenient)?, Side::A, 0u64, false),
+        (LogReader::open(b, lenient)?, Side::B, 0, false),
+    ];
     let mut d = Differ::new(opts);
-    let (mut na, mut nb) = (0u64, 0u64);
-    let (mut done_a, mut done_b) = (false, false);
-    while !(done_a && done_b) {
-        if !done_a {
-            match ra.next_event()? {
+    while logs.iter().any(|l| !l.3) {
+        for (r, side, n, done) in logs.iter_mut().filter(|l| !l.3) {
+            match r.next_event()? {
                 Some((_, e)) => {
-                    d.push(Side::A, na, e);
-                    na += 1;
+                    d.push(*side, *n, e);
+                    *n += 1;
                 }
-                None => done_a = true,
-            }
-        }
-        if !done_b {
-            match rb.next_event()? {
-                Some((_, e)) => {
-                    d.push(Side::B, nb, e);
-                    nb += 1;
-                }
-                None => done_b = true,
+                None => *done = true,
             }
         }
     }
-    for r in [&ra, &rb] {
-        for dmg in r.damage() {
-            eprintln!("warning: {}: {dmg}", r.path().display());
-        }
+    for (r, ..) in &logs {
+        super::log_filter::warn_damage(r.path(), r.damage());
     }
     Ok(d.finish())
 }
@@ -162,15 +152,9 @@ pub fn report_json(r: &DiffReport, a: &Path, b: &Path) -> Value {
         .map(|(c, (why, na, nb))| (c.clone(), json!({"a": na, "b": nb, "why": excluded_text(*why)})))
         .collect();
     let first = r.first_divergence.as_ref().map(|(c, d)| {
-        json!({
-            "channel": c,
-            "index": d.index,
-            "utime": d.utime,
-            "field": d.field,
-            "a": d.a,
-            "b": d.b,
-            "only_in": d.only_in.map(side_name),
-        })
+        let mut v = difference_json(d);
+        v["channel"] = json!(c);
+        v
     });
     json!({
         "a": a.display().to_string(),

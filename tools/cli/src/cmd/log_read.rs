@@ -99,6 +99,8 @@ pub struct LogReader<R> {
     len: u64,
     /// Offset of the next event.
     pos: u64,
+    /// Where the source is positioned.
+    src_at: u64,
     /// Events returned so far (for messages).
     count: u64,
     /// Where the previous event started (for messages).
@@ -131,6 +133,7 @@ impl<R: Read + Seek> LogReader<R> {
             path: path.to_owned(),
             len,
             pos: 0,
+            src_at: 0,
             count: 0,
             prev_start: None,
             lenient,
@@ -211,6 +214,7 @@ impl<R: Read + Seek> LogReader<R> {
         let mut at = from;
         loop {
             let n = self.src.read(&mut buf).map_err(|e| self.io(e))?;
+            self.src_at += n as u64;
             if n == 0 {
                 return Ok(None);
             }
@@ -231,7 +235,7 @@ impl<R: Read + Seek> LogReader<R> {
         }
         self.seek(at)?;
         let mut b = [0u8; 4];
-        self.src.read_exact(&mut b).map_err(|e| self.io(e))?;
+        self.read_exact(&mut b)?;
         Ok(u32::from_be_bytes(b) == EVENT_MARKER)
     }
 
@@ -295,13 +299,13 @@ impl<R: Read + Seek> LogReader<R> {
             );
         }
         let mut channel = vec![0u8; clen as usize];
-        self.src.read_exact(&mut channel).map_err(|e| self.io(e))?;
+        self.read_exact(&mut channel)?;
         let Ok(channel) = String::from_utf8(channel) else {
             return bad(at + HEADER_LEN, format!("corrupt: the channel name of {which} is not UTF-8"));
         };
         // The length was checked against the file's size above, so this allocation is bounded.
         let mut data = vec![0u8; dlen as usize];
-        self.src.read_exact(&mut data).map_err(|e| self.io(e))?;
+        self.read_exact(&mut data)?;
         let end = at + HEADER_LEN + body;
         Ok(Ok((at, end, LogEvent { eventnum, timestamp, channel, data })))
     }
@@ -311,7 +315,10 @@ impl<R: Read + Seek> LogReader<R> {
         while got < buf.len() {
             match self.src.read(&mut buf[got..]) {
                 Ok(0) => break,
-                Ok(n) => got += n,
+                Ok(n) => {
+                    got += n;
+                    self.src_at += n as u64;
+                }
                 Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
                 Err(e) => return Err(self.io(e)),
             }
@@ -319,8 +326,20 @@ impl<R: Read + Seek> LogReader<R> {
         Ok(got)
     }
 
+    fn read_exact(&mut self, buf: &mut [u8]) -> Result<(), LogReadError> {
+        self.src.read_exact(buf).map_err(|e| self.io(e))?;
+        self.src_at += buf.len() as u64;
+        Ok(())
+    }
+
+    /// Moves to `at`; reading on from where the last read ended keeps `BufReader`'s buffer
+    /// (a seek would drop it and cost a system call per event).
     fn seek(&mut self, at: u64) -> Result<(), LogReadError> {
-        self.src.seek(SeekFrom::Start(at)).map(|_| ()).map_err(|e| self.io(e))
+        if at != self.src_at {
+            self.src.seek(SeekFrom::Start(at)).map_err(|e| self.io(e))?;
+            self.src_at = at;
+        }
+        Ok(())
     }
 
     fn io(&self, source: std::io::Error) -> LogReadError {
