@@ -19,7 +19,7 @@
 //!
 //! ```no_run
 //! # fn f() -> anyhow::Result<()> {
-//! use crate::cmd::log_filter::{ChannelFilter, TrialScanner};
+//! use crate::cmd::log_filter::ChannelFilter;
 //! let f = ChannelFilter::new(&["HEARTBEAT_.*".to_string()])?;
 //! assert!(f.matches("HEARTBEAT_DRIVER") && !f.matches("X_HEARTBEAT_DRIVER"));
 //! # Ok(()) }
