@@ -13,6 +13,8 @@ APT_PACKAGES=(
   libclang-dev                        # bindgen
   libopenblas-dev gfortran            # clarabel's SDP path (BLAS/LAPACK)
   python3-venv python3-pip
+  default-jdk-headless libjchart2d-java  # tools/spy: javac for the types' jar; the charts lcm-spy loads
+  xvfb xauth tmux                     # tests: lcm-spy under Xvfb, `cdsp spy`'s terminal UI through tmux
 )
 PY_PACKAGES=(lcm==1.5.3)
 
@@ -60,4 +62,26 @@ build_release() {
   # The whole workspace, not just --bins: cdsp lab also needs target/release/liblcm_queue_shim.so
   # (tools/lcm-queue-shim, a cdylib preloaded into lcm-logger).
   (cd "$ROOT" && cargo build --release --workspace)
+}
+
+# The jar of our message types that lcm-spy finds on CLASSPATH (tools/spy): lcm-gen --java over
+# lcmtypes/lcm/*.lcm, compiled against Debian's lcm.jar. Rebuilt when the .lcm files (their names
+# or contents) change; otherwise a hash comparison and nothing else.
+SPY_JAR_DIR="$ROOT/target/lcm-java"
+SPY_JAR="$SPY_JAR_DIR/cdsp_lcmtypes.jar"
+export SPY_JAR
+
+ensure_spy_jar() {
+  local stamp
+  stamp="$(cd "$ROOT" && sha256sum lcmtypes/lcm/*.lcm | sha256sum | cut -d' ' -f1)"
+  if [ -f "$SPY_JAR" ] && [ "$(cat "$SPY_JAR_DIR/stamp" 2>/dev/null)" = "$stamp" ]; then return 0; fi
+  log "building $SPY_JAR (lcm-gen --java, javac against /usr/share/java/lcm.jar)"
+  rm -rf "$SPY_JAR_DIR/java" "$SPY_JAR_DIR/classes"
+  mkdir -p "$SPY_JAR_DIR/java" "$SPY_JAR_DIR/classes"
+  lcm-gen --java --jpath "$SPY_JAR_DIR/java" "$ROOT"/lcmtypes/lcm/*.lcm
+  find "$SPY_JAR_DIR/java" -name '*.java' -print0 |
+    xargs -0 javac -nowarn -encoding UTF-8 -cp /usr/share/java/lcm.jar -d "$SPY_JAR_DIR/classes"
+  jar cf "$SPY_JAR.tmp" -C "$SPY_JAR_DIR/classes" .
+  mv "$SPY_JAR.tmp" "$SPY_JAR"
+  echo "$stamp" >"$SPY_JAR_DIR/stamp"
 }

@@ -33,6 +33,8 @@ enum Command {
     Robot(cmd::robot::RobotCommand),
     /// The main job: the paper's Baxter tasks end to end on the emulated arm.
     Lab(cmd::lab::LabArgs),
+    /// Watch an LCM udpm session live: channels, rates, lost messages, node health.
+    Spy(cmd::spy::SpyArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -51,5 +53,6 @@ fn main() -> anyhow::Result<()> {
         Command::Rollout(a) => cmd::train::run_rollout(a),
         Command::Robot(c) => cmd::robot::run(c),
         Command::Lab(a) => cmd::lab::run(a),
+        Command::Spy(a) => cmd::spy::run(a),
     }
 }

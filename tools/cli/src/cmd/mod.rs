@@ -9,4 +9,5 @@ pub mod lab_plots;
 pub mod lcm;
 pub mod log;
 pub mod robot;
+pub mod spy;
 pub mod train;
