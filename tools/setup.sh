@@ -14,7 +14,7 @@ APT_PACKAGES=(
   libopenblas-dev gfortran            # clarabel's SDP path (BLAS/LAPACK)
   python3-venv python3-pip
   default-jdk-headless libjchart2d-java  # tools/spy: javac for the types' jar; the charts lcm-spy loads
-  xvfb xauth tmux                     # tests: lcm-spy under Xvfb, `cdsp spy`'s terminal UI through tmux
+  xvfb xauth tmux nftables            # tests: lcm-spy under Xvfb, `cdsp spy`'s UI through tmux, real loss
 )
 PY_PACKAGES=(lcm==1.5.3)
 

@@ -2,7 +2,7 @@
 //! separate process (Python `lcm` publishing payloads our types encoded: counts, rates, decoded
 //! last messages, an unknown type, a fragmented message), crafted datagrams with gaps in their
 //! sequence numbers (exact `lost` per sender), heartbeats that stop (stale), and bad arguments.
-//! Ports: 7861 (known traffic), 7862 (loss), 7863 (health).
+//! Ports: 7861 (known traffic), 7862 (loss), 7863 (health), 7866 (SIGINT).
 
 #[path = "spy_support/mod.rs"]
 mod support;
@@ -226,6 +226,17 @@ fn a_node_whose_heartbeats_stop_is_stale_and_a_live_one_is_not() {
     assert_eq!(b["stale"], false, "{b}");
     assert!(b["age_s"].as_f64().unwrap() < 3.0 * period, "{b}");
     assert_eq!(b["state"], "RUNNING");
+}
+
+#[test]
+fn sigint_ends_a_listen_early_with_the_report() {
+    let spy = spawn_spy(&url(7866), 600.0, &[]);
+    let t = std::time::Instant::now();
+    spy.interrupt();
+    let (r, summary) = spy.finish();
+    assert!(t.elapsed() < Duration::from_secs(10), "{:?}", t.elapsed());
+    assert_eq!(r, json!({"channels": {}, "nodes": {}, "senders": {}}));
+    assert!(summary.contains("0 datagrams (0 bad)"), "{summary}");
 }
 
 #[test]

@@ -46,9 +46,27 @@ pub struct JsonSpy {
     stderr: mpsc::Receiver<String>,
 }
 
+/// `program`, inside network namespace `ns` if given (`ip netns exec`, which execs it: the child
+/// is the program itself).
+pub fn command_in(ns: Option<&str>, program: impl AsRef<std::ffi::OsStr>) -> Command {
+    match ns {
+        None => Command::new(program),
+        Some(ns) => {
+            let mut c = Command::new("ip");
+            c.args(["netns", "exec", ns]).arg(program);
+            c
+        }
+    }
+}
+
 /// Starts the spy and waits until it listens.
 pub fn spawn_spy(url: &str, duration: f64, extra: &[&str]) -> JsonSpy {
-    let child = Command::new(env!("CARGO_BIN_EXE_cdsp"))
+    spawn_spy_in(None, url, duration, extra)
+}
+
+/// [`spawn_spy`] inside network namespace `ns`.
+pub fn spawn_spy_in(ns: Option<&str>, url: &str, duration: f64, extra: &[&str]) -> JsonSpy {
+    let child = command_in(ns, env!("CARGO_BIN_EXE_cdsp"))
         .args(["spy", "--lcm-url", url, "--duration", &duration.to_string(), "--json"])
         .args(extra)
         .stdout(Stdio::piped())
@@ -69,6 +87,12 @@ pub fn spawn_spy(url: &str, duration: f64, extra: &[&str]) -> JsonSpy {
 }
 
 impl JsonSpy {
+    /// Sends SIGINT (the spy then stops listening and reports).
+    pub fn interrupt(&self) {
+        // SAFETY: kill(2) on our own child.
+        unsafe { libc::kill(self.child.0.id() as i32, libc::SIGINT) };
+    }
+
     /// Waits for the report: the JSON object and the spy's summary line.
     pub fn finish(mut self) -> (Value, String) {
         let mut out = String::new();
@@ -91,6 +115,11 @@ pub struct Stream {
 
 /// Starts the Python publisher of `streams` on `url`; the plan is written into `dir`.
 pub fn publish(url: &str, streams: &[Stream], dir: &std::path::Path) -> Guard {
+    publish_in(None, url, streams, dir)
+}
+
+/// [`publish`] inside network namespace `ns`.
+pub fn publish_in(ns: Option<&str>, url: &str, streams: &[Stream], dir: &std::path::Path) -> Guard {
     let plan = serde_json::json!({
         "streams": streams.iter().map(|s| serde_json::json!({
             "channel": s.channel,
@@ -102,7 +131,7 @@ pub fn publish(url: &str, streams: &[Stream], dir: &std::path::Path) -> Guard {
     std::fs::write(&file, plan.to_string()).unwrap();
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/spy_support/publish.py");
     Guard(
-        Command::new(python())
+        command_in(ns, python())
             .arg(script)
             .arg(url)
             .arg(&file)

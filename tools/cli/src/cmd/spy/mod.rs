@@ -17,9 +17,10 @@
 //!  "senders":{"127.0.0.1:51234":{"received":1510,"lost":0,"reordered":0}}}
 //! ```
 //!
-//! Headless (`--duration S --json`) it listens S seconds and prints one JSON object (its keys
-//! are [`spy_core::monitor::Monitor::report`]'s), then one line on stderr with what the spy
-//! itself saw: datagrams, bad datagrams, drops in its own socket, its CPU use.
+//! Headless (`--duration S --json`) it listens S seconds (or until SIGINT / SIGTERM) and prints
+//! one JSON object (its keys are [`spy_core::monitor::Monitor::report`]'s), then one line on
+//! stderr with what the spy itself saw: datagrams, bad datagrams, drops in its own socket, its
+//! CPU use.
 //!
 //! Two things are meant to be swapped: [`decoder`] (the compiled types today; a run-time type
 //! database goes in front of them) and [`expected_rates`] (today's lab periods; a channel
@@ -38,7 +39,7 @@ use spy_core::expected::ExpectedRates;
 use spy_core::monitor::{Monitor, Options};
 use spy_core::Stamp;
 use std::io::Write as _;
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -48,7 +49,8 @@ pub struct SpyArgs {
     /// udpm://239.255.76.67:7667?ttl=0].
     #[arg(long, env = "LCM_DEFAULT_URL")]
     pub lcm_url: Option<String>,
-    /// Listen this many seconds, then stop (with --json: then print the report).
+    /// Listen this many seconds, then stop (with --json: then print the report; SIGINT or
+    /// SIGTERM stops a --json listen early, report included).
     #[arg(long)]
     pub duration: Option<f64>,
     /// Print one JSON object instead of showing the terminal UI (needs --duration).
@@ -73,6 +75,22 @@ pub fn decoder() -> Box<dyn Decoder> {
 /// What rate each channel is expected to keep: the lab's periods.
 pub fn expected_rates() -> ExpectedRates {
     ExpectedRates::lab()
+}
+
+static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_: libc::c_int) {
+    // Only an atomic store: async-signal-safe.
+    INTERRUPTED.store(true, Ordering::SeqCst);
+}
+
+/// SIGINT and SIGTERM end a headless listen early, with the report printed.
+fn stop_on_signals() {
+    // SAFETY: the handler only stores to an atomic.
+    unsafe {
+        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
+    }
 }
 
 /// CPU time (user + system) of this process so far.
@@ -171,10 +189,17 @@ pub fn run(a: SpyArgs) -> anyhow::Result<()> {
 }
 
 fn headless(s: &mut Session, duration: f64) -> anyhow::Result<()> {
+    stop_on_signals();
     let (cpu0, wall0) = (cpu_time(), Instant::now());
     let end = s.origin + Duration::from_secs_f64(duration);
+    // In batches: waiting on the channel for each datagram would wake this thread ~9,000
+    // times a second in a lockstep lab session (it doubled the spy's CPU use).
     while let Some(left) = end.checked_duration_since(Instant::now()) {
-        if let Ok(r) = s.rx.recv_timeout(left.min(Duration::from_millis(100))) {
+        if INTERRUPTED.load(Ordering::SeqCst) {
+            break;
+        }
+        std::thread::sleep(left.min(Duration::from_millis(20)));
+        while let Ok(r) = s.rx.try_recv() {
             s.monitor.ingest(r.at, r.from, &r.data);
         }
     }
