@@ -17,9 +17,11 @@ CDSP="$ROOT/target/release/cdsp"
 DOCS="$ROOT/docs/monitoring"
 TMP="$(mktemp -d)"
 SOCK="cdsp-screenshots-$$"
-trap 'tmux -L "$SOCK" kill-server 2>/dev/null || true; kill "$LAB" 2>/dev/null || true; rm -rf "$TMP"' EXIT
+trap 'tmux -L "$SOCK" kill-server 2>/dev/null || true; rm -rf "$TMP"' EXIT
 
-"$CDSP" lab --realtime --tasks wire-insertion --demos 3 --trials 5 --port "$PORT" --out "$TMP/lab" \
+# Long enough to outlast both captures; waited for at the end (killing `cdsp lab` would leave
+# its live nodes running).
+"$CDSP" lab --realtime --tasks wire-insertion --demos 3 --trials 12 --port "$PORT" --out "$TMP/lab" \
   >"$TMP/lab.out" 2>&1 &
 LAB=$!
 sleep 20 # the nodes are up and the demonstrations are being taught
@@ -45,4 +47,5 @@ jar cfm "$TMP/probe/probe.jar" "$TMP/probe/manifest" -C "$TMP/probe/classes" .
 JDK_JAVA_OPTIONS="-javaagent:$TMP/probe/probe.jar=delay=8,out=$TMP/out,open=JOINT_STATE" \
   xvfb-run -a -s "-screen 0 1500x640x24" "$ROOT/tools/spy" --lcm-url="$URL" | grep "LCM types"
 cp "$TMP/out/screen.png" "$DOCS/lcm-spy.png"
+wait "$LAB"
 echo "wrote $DOCS/tui-table.png, $DOCS/tui-message.png, $DOCS/lcm-spy.png"
