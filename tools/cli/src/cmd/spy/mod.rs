@@ -31,7 +31,7 @@ pub mod socket;
 pub mod view;
 
 use anyhow::{bail, Context as _};
-use app::{App, Command, Screen};
+use app::{App, Command};
 use ratatui::crossterm::event::{self, Event, KeyEventKind};
 use socket::{Received, ReceiverState, UdpmUrl};
 use spy_core::decode::{CompiledTypes, Decoder};
@@ -231,36 +231,16 @@ fn headless(s: &mut Session, duration: f64) -> anyhow::Result<()> {
 }
 
 fn snapshot(s: &mut Session, app: &App, cpu_percent: Option<f64>, history_s: f64) -> view::Snapshot {
-    let now = s.now();
-    let all = s.monitor.rows(now);
-    let total_channels = all.len();
-    let msgs_per_s = all.iter().filter_map(|r| r.window.hz).sum();
-    let rows: Vec<_> = all.into_iter().filter(|r| app.shows(&r.name, &r.label.to_string())).collect();
-    let ch = app.channel.as_ref().and_then(|c| s.monitor.channel(c));
-    let fields = match (app.screen, ch.and_then(|c| c.last.as_ref())) {
-        (Screen::Message, Some(v)) => spy_core::fields::flatten(v, 5000),
-        _ => Vec::new(),
-    };
-    view::Snapshot {
+    let header = view::Header {
         url: s.url.clone(),
-        rows,
-        total_channels,
-        nodes: s.monitor.nodes(now),
-        senders: s.monitor.senders().iter().map(|(a, st)| (*a, st.clone())).collect(),
-        totals: s.monitor.totals(),
-        msgs_per_s,
         kernel_drops: s.state.kernel_drops.load(Ordering::Relaxed),
         recv_buffer: s.recv_buffer,
         cpu_percent,
         backlog: s.rx.len(),
-        fields,
-        last_error: ch.and_then(|c| c.last_error.clone()),
-        plot: s
-            .monitor
-            .watched()
-            .map(|w| (w.path.to_string(), w.points.iter().map(|(t, v)| (t.secs_since(now), *v)).collect())),
         history_s,
-    }
+    };
+    let now = s.now();
+    view::Snapshot::take(&mut s.monitor, app, now, header)
 }
 
 fn tui(s: &mut Session, duration: Option<f64>, history_s: f64) -> anyhow::Result<()> {

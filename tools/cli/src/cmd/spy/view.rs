@@ -20,12 +20,27 @@ use ratatui::Frame;
 use spy_core::expected::RateWarning;
 use spy_core::fields::Field;
 use spy_core::health::NodeView;
-use spy_core::monitor::{ChannelRow, SenderStats, Totals};
+use spy_core::monitor::{ChannelRow, Monitor, SenderStats, Totals};
+use spy_core::Stamp;
 use std::net::SocketAddr;
+
+/// What a frame shows about the spy itself, from outside the monitor.
+pub struct Header {
+    pub url: String,
+    /// Datagrams the kernel dropped in the spy's socket.
+    pub kernel_drops: u64,
+    pub recv_buffer: usize,
+    /// The spy's CPU use over the last second or so, in % of one core.
+    pub cpu_percent: Option<f64>,
+    /// Datagrams received but not yet processed.
+    pub backlog: usize,
+    /// How far back the plot reaches [s].
+    pub history_s: f64,
+}
 
 /// Everything one frame shows, taken from the monitor.
 pub struct Snapshot {
-    pub url: String,
+    pub header: Header,
     /// The channels that pass the filter, by name.
     pub rows: Vec<ChannelRow>,
     pub total_channels: usize,
@@ -34,18 +49,41 @@ pub struct Snapshot {
     pub totals: Totals,
     /// Messages per second over all channels (window rates summed).
     pub msgs_per_s: f64,
-    pub kernel_drops: u64,
-    pub recv_buffer: usize,
-    /// The spy's CPU use since the last frame, in % of one core.
-    pub cpu_percent: Option<f64>,
-    /// Datagrams received but not yet processed.
-    pub backlog: usize,
     /// The message screen's channel: its last message as lines, or why it has none.
     pub fields: Vec<Field>,
     pub last_error: Option<String>,
     /// The plotted field: its path and (seconds before now, value) points.
     pub plot: Option<(String, Vec<(f64, f64)>)>,
-    pub history_s: f64,
+}
+
+impl Snapshot {
+    /// The monitor at `now`, as `app` wants to see it.
+    pub fn take(m: &mut Monitor, app: &App, now: Stamp, header: Header) -> Snapshot {
+        let all = m.rows(now);
+        let total_channels = all.len();
+        let msgs_per_s = all.iter().filter_map(|r| r.window.hz).sum();
+        let rows: Vec<ChannelRow> =
+            all.into_iter().filter(|r| app.shows(&r.name, &r.label.to_string())).collect();
+        let ch = app.channel.as_ref().and_then(|c| m.channel(c));
+        let fields = match (app.screen, ch.and_then(|c| c.last.as_ref())) {
+            (Screen::Message, Some(v)) => spy_core::fields::flatten(v, 5000),
+            _ => Vec::new(),
+        };
+        Snapshot {
+            header,
+            rows,
+            total_channels,
+            nodes: m.nodes(now),
+            senders: m.senders().iter().map(|(a, st)| (*a, st.clone())).collect(),
+            totals: m.totals(),
+            msgs_per_s,
+            fields,
+            last_error: ch.and_then(|c| c.last_error.clone()),
+            plot: m.watched().map(|w| {
+                (w.path.to_string(), w.points.iter().map(|(t, v)| (t.secs_since(now), *v)).collect())
+            }),
+        }
+    }
 }
 
 fn opt(x: Option<f64>, scale: f64, prec: usize) -> String {
@@ -92,15 +130,15 @@ fn header(app: &App, s: &Snapshot) -> Line<'static> {
     let warn = |bad: bool| if bad { Style::new().fg(Color::Red) } else { Style::new() };
     let mut spans = vec![
         Span::styled("cdsp spy ", Style::new().add_modifier(Modifier::BOLD)),
-        Span::raw(format!("{}  {:.0} msg/s  {} datagrams, ", s.url, s.msgs_per_s, s.totals.datagrams)),
+        Span::raw(format!("{}  {:.0} msg/s  {} datagrams, ", s.header.url, s.msgs_per_s, s.totals.datagrams)),
         Span::styled(format!("{} bad", s.totals.bad), warn(s.totals.bad > 0)),
         Span::raw("  kernel drops "),
-        Span::styled(s.kernel_drops.to_string(), warn(s.kernel_drops > 0)),
+        Span::styled(s.header.kernel_drops.to_string(), warn(s.header.kernel_drops > 0)),
         Span::raw(format!(
             "  rcvbuf {}  cpu {}%  backlog {}",
-            bytes(s.recv_buffer),
-            opt(s.cpu_percent, 1.0, 1),
-            s.backlog
+            bytes(s.header.recv_buffer),
+            opt(s.header.cpu_percent, 1.0, 1),
+            s.header.backlog
         )),
     ];
     if app.editing || !app.filter.is_empty() {
@@ -256,7 +294,7 @@ fn draw_message(f: &mut Frame<'_>, app: &App, s: &Snapshot, area: Rect) {
                     .block(Block::bordered().title(" Plot "));
             f.render_widget(p, right);
         }
-        Some((path, points)) => draw_plot(f, path, points, s.history_s, right),
+        Some((path, points)) => draw_plot(f, path, points, s.header.history_s, right),
     }
 }
 
@@ -291,8 +329,6 @@ mod tests {
     use ratatui::backend::TestBackend;
     use ratatui::Terminal;
     use spy_core::datagram::craft;
-    use spy_core::monitor::Monitor;
-    use spy_core::Stamp;
 
     fn text(t: &Terminal<TestBackend>) -> String {
         let b = t.backend().buffer();
@@ -302,33 +338,15 @@ mod tests {
     }
 
     fn snapshot(m: &mut Monitor, app: &App, now: Stamp) -> Snapshot {
-        let all = m.rows(now);
-        let total_channels = all.len();
-        let rows: Vec<ChannelRow> =
-            all.into_iter().filter(|r| app.shows(&r.name, &r.label.to_string())).collect();
-        let last = app.channel.as_ref().and_then(|c| m.channel(c));
-        Snapshot {
+        let header = Header {
             url: "udpm://239.255.76.67:7667".into(),
-            total_channels,
-            rows,
-            nodes: m.nodes(now),
-            senders: m.senders().iter().map(|(a, s)| (*a, s.clone())).collect(),
-            totals: m.totals(),
-            msgs_per_s: 0.0,
             kernel_drops: 0,
             recv_buffer: 8 << 20,
             cpu_percent: Some(1.5),
             backlog: 0,
-            fields: last
-                .and_then(|c| c.last.as_ref())
-                .map(|v| spy_core::fields::flatten(v, 1000))
-                .unwrap_or_default(),
-            last_error: last.and_then(|c| c.last_error.clone()),
-            plot: m.watched().map(|w| {
-                (w.path.to_string(), w.points.iter().map(|(t, v)| (t.secs_since(now), *v)).collect())
-            }),
             history_s: 10.0,
-        }
+        };
+        Snapshot::take(m, app, now, header)
     }
 
     #[test]
