@@ -43,9 +43,10 @@ fn endpoint_state(i: usize) -> cdsp::EndpointState {
     }
 }
 
-fn heartbeat(node: &str, i: usize) -> cdsp::Heartbeat {
+/// Heartbeat `i` of a node beating every `period_us` of its clock.
+fn heartbeat(node: &str, i: usize, period_us: i64) -> cdsp::Heartbeat {
     cdsp::Heartbeat {
-        utime: i as i64 * 200_000,
+        utime: i as i64 * period_us,
         node: node.into(),
         state: cdsp::Heartbeat::RUNNING,
         status: format!("{node} beat {i}"),
@@ -85,12 +86,12 @@ fn stream<M: LcmMessage>(channel: &str, hz: f64, msgs: &[M]) -> Stream {
 fn known_traffic_gives_its_counts_rates_types_and_last_values() {
     let dir = tempfile::tempdir().unwrap();
     let url = url(7861);
-    let js: Vec<_> = (0..150).map(joint_state).collect();
-    let es: Vec<_> = (0..75).map(endpoint_state).collect();
-    let hb: Vec<_> = (0..8).map(|i| heartbeat("publisher", i)).collect();
-    let demo: Vec<_> = (0..3).map(demonstration).collect();
+    let js: Vec<_> = (0..250).map(joint_state).collect();
+    let es: Vec<_> = (0..125).map(endpoint_state).collect();
+    let hb: Vec<_> = (0..13).map(|i| heartbeat("publisher", i, 200_000)).collect();
+    let demo: Vec<_> = (0..5).map(demonstration).collect();
     assert!(demo[0].encode().unwrap().len() > 3 * 65_487, "the demonstration goes in several fragments");
-    let mystery: Vec<Vec<u8>> = (0..30u8)
+    let mystery: Vec<Vec<u8>> = (0..50u8)
         .map(|i| {
             let mut p = UNKNOWN_FINGERPRINT.to_be_bytes().to_vec();
             p.extend([i; 16]);
@@ -104,7 +105,7 @@ fn known_traffic_gives_its_counts_rates_types_and_last_values() {
         stream("DEMONSTRATION", 2.0, &demo),
         Stream { channel: "MYSTERY".into(), hz: 20.0, payloads: mystery.clone() },
     ];
-    let spy = spawn_spy(&url, 3.5, &[]);
+    let spy = spawn_spy(&url, 4.5, &[]);
     let sent = published(publish(&url, &streams, dir.path()));
     let (r, summary) = spy.finish();
 
@@ -115,8 +116,12 @@ fn known_traffic_gives_its_counts_rates_types_and_last_values() {
         assert_eq!(c["count"].as_u64(), Some(s.payloads.len() as u64), "{}: {c}", s.channel);
         let bytes: usize = s.payloads.iter().map(Vec::len).sum();
         assert_eq!(c["bytes"].as_u64(), Some(bytes as u64), "{}", s.channel);
+        // Against the publisher's own send times (its sleeps are late under load), and the plan.
         let hz = c["hz"].as_f64().unwrap();
-        assert!((hz / s.hz - 1.0).abs() < 0.03, "{}: {hz} Hz measured, {} Hz sent", s.channel, s.hz);
+        let actual =
+            (s.payloads.len() - 1) as f64 / (p["last"].as_f64().unwrap() - p["first"].as_f64().unwrap());
+        assert!((hz / actual - 1.0).abs() < 0.03, "{}: {hz} Hz measured, {actual} Hz sent", s.channel);
+        assert!((hz / s.hz - 1.0).abs() < 0.05, "{}: {hz} Hz measured, {} Hz planned", s.channel, s.hz);
     }
     let last = |ch: &str| &r["channels"][ch]["last"];
     assert_eq!(r["channels"]["JOINT_STATE"]["type"], "cdsp.joint_state_t");
@@ -130,7 +135,7 @@ fn known_traffic_gives_its_counts_rates_types_and_last_values() {
     let m = &r["channels"]["MYSTERY"];
     assert_eq!(
         (m["type"].clone(), m["undecodable"].clone(), m["last"].clone()),
-        (json!("0x0123456789abcdef"), json!(30), Value::Null)
+        (json!("0x0123456789abcdef"), json!(50), Value::Null)
     );
 
     let senders = r["senders"].as_object().unwrap();
@@ -138,7 +143,7 @@ fn known_traffic_gives_its_counts_rates_types_and_last_values() {
     let s = senders.values().next().unwrap();
     assert_eq!(s, &json!({"received": total, "lost": 0, "reordered": 0}));
     let n = &r["nodes"]["publisher"];
-    assert_eq!((n["state"].as_str(), n["status"].as_str()), (Some("RUNNING"), Some("publisher beat 7")));
+    assert_eq!((n["state"].as_str(), n["status"].as_str()), (Some("RUNNING"), Some("publisher beat 12")));
     assert!(summary.contains(" 0 dropped by the kernel"), "{summary}");
     assert!(summary.contains("(0 bad)"), "{summary}");
 }
@@ -209,10 +214,10 @@ fn gaps_in_sequence_numbers_are_lost_messages_of_that_sender() {
 fn a_node_whose_heartbeats_stop_is_stale_and_a_live_one_is_not() {
     let dir = tempfile::tempdir().unwrap();
     let url = url(7863);
-    let period = 0.2;
-    let alpha: Vec<_> = (0..5).map(|i| heartbeat("alpha", i)).collect(); // stops after 0.8 s
-    let beta: Vec<_> = (0..60).map(|i| heartbeat("beta", i)).collect(); // outlives the spy
-    let spy = spawn_spy(&url, 3.0, &[]);
+    let period = 0.5;
+    let alpha: Vec<_> = (0..4).map(|i| heartbeat("alpha", i, 500_000)).collect(); // stops after 1.5 s
+    let beta: Vec<_> = (0..30).map(|i| heartbeat("beta", i, 500_000)).collect(); // outlives the spy
+    let spy = spawn_spy(&url, 5.0, &[]);
     let _publisher = publish(
         &url,
         &[stream("HEARTBEAT_ALPHA", 1.0 / period, &alpha), stream("HEARTBEAT_BETA", 1.0 / period, &beta)],
@@ -220,7 +225,7 @@ fn a_node_whose_heartbeats_stop_is_stale_and_a_live_one_is_not() {
     );
     let (r, _) = spy.finish();
     let (a, b) = (&r["nodes"]["alpha"], &r["nodes"]["beta"]);
-    assert_eq!(a["status"], "alpha beat 4");
+    assert_eq!(a["status"], "alpha beat 3");
     assert_eq!(a["stale"], true, "{a}");
     assert!(a["age_s"].as_f64().unwrap() >= 3.0 * period, "{a}");
     assert_eq!(b["stale"], false, "{b}");

@@ -61,7 +61,8 @@ fn lcm_spy_started_by_tools_spy_finds_all_our_types_and_decodes_a_live_channel()
     let jar = probe_jar(dir.path());
     let out = dir.path().join("out");
     std::fs::create_dir_all(&out).unwrap();
-    let n = 500;
+    // 30 s of traffic, more than lcm-spy needs to start on a loaded machine; stopped at the end.
+    let n = 1500;
     let js: Vec<_> = (0..n).map(joint_state).collect();
     let mut mystery = 0x0123_4567_89ab_cdefu64.to_be_bytes().to_vec();
     mystery.extend([0u8; 8]);
@@ -73,7 +74,7 @@ fn lcm_spy_started_by_tools_spy_finds_all_our_types_and_decodes_a_live_channel()
                 hz: 50.0,
                 payloads: js.iter().map(|m| m.encode().unwrap()).collect(),
             },
-            Stream { channel: "MYSTERY".into(), hz: 5.0, payloads: vec![mystery; 50] },
+            Stream { channel: "MYSTERY".into(), hz: 5.0, payloads: vec![mystery; 150] },
         ],
         dir.path(),
     );

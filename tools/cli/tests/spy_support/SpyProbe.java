@@ -32,24 +32,32 @@ public class SpyProbe {
         try {
             File out = new File(opt.get("out"));
             Thread.sleep((long) (Double.parseDouble(opt.getOrDefault("delay", "6")) * 1000));
-            JTable table = onEdt(SpyProbe::findTable);
-            if (table == null) throw new IllegalStateException("no JTable in any window");
-            write(new File(out, "table.tsv"), onEdt(() -> cells(table)));
             String open = opt.get("open");
+            // A loaded machine can take long to start the JVM and lcm-spy: wait (up to a minute)
+            // for the table, and for the channel to open in it.
+            JTable table = null;
+            for (int i = 0; i < 600; i++) {
+                table = onEdt(SpyProbe::findTable);
+                if (table != null && (open == null || onEdt(hasRow(table, open)))) break;
+                Thread.sleep(100);
+            }
+            if (table == null) throw new IllegalStateException("no JTable in any window");
+            JTable found = table;
+            write(new File(out, "table.tsv"), onEdt(() -> cells(found)));
             if (open != null) {
-                SwingUtilities.invokeAndWait(() -> doubleClick(table, open));
+                SwingUtilities.invokeAndWait(() -> doubleClick(found, open));
                 Thread.sleep(1500);
                 // No window manager under Xvfb: every window opens at 0,0. Put the viewer beside
                 // the channel table for the screenshot.
                 SwingUtilities.invokeAndWait(() -> {
-                    Window main = SwingUtilities.getWindowAncestor(table);
+                    Window main = SwingUtilities.getWindowAncestor(found);
                     for (Window w : Window.getWindows()) {
                         if (w != main && w.isShowing()) w.setLocation(main.getWidth() + 8, 0);
                     }
                 });
                 Thread.sleep(1000);
             }
-            write(new File(out, "decoded.txt"), lastDecoded(table));
+            write(new File(out, "decoded.txt"), lastDecoded(found));
             Robot robot = new Robot();
             Rectangle screen = new Rectangle(Toolkit.getDefaultToolkit().getScreenSize());
             ImageIO.write(robot.createScreenCapture(screen), "png", new File(out, "screen.png"));
@@ -102,6 +110,15 @@ public class SpyProbe {
             b.append('\n');
         }
         return b.toString();
+    }
+
+    static Call<Boolean> hasRow(JTable t, String channel) {
+        return () -> {
+            for (int r = 0; r < t.getRowCount(); r++) {
+                if (channel.equals(String.valueOf(t.getValueAt(r, 0)))) return true;
+            }
+            return false;
+        };
     }
 
     static void doubleClick(JTable t, String channel) {
