@@ -14,4 +14,5 @@ pub mod log_read;
 pub mod log_slice;
 pub mod logdiff;
 pub mod robot;
+pub mod spy;
 pub mod train;
