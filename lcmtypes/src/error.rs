@@ -32,6 +32,8 @@ pub enum FieldProblem {
     NegativeLength(i64),
     #[error("array of {count} elements needs at least {needed} bytes, only {remaining} left")]
     LengthExceedsInput { count: usize, needed: u128, remaining: usize },
+    #[error("array of {count} elements that encode to no byte (an empty inner dimension, or a struct without members) is over what is left ({left}) of this message's allowance of {allowance} such elements (its length in bytes + {slack}): a corrupted or hostile length", slack = crate::wire::ZERO_SIZE_SLACK)]
+    TooManyEmptyElements { count: usize, left: usize, allowance: usize },
     #[error("string length {0} is invalid: it counts the NUL terminator, so it must be at least 1")]
     BadStringLength(i64),
     #[error("string of {len} bytes is not NUL-terminated")]

@@ -22,7 +22,9 @@
 //!
 //! Decoding is defensive: hostile bytes (truncated, wrong fingerprint, negative or huge lengths,
 //! bad UTF-8, a string without its NUL, trailing bytes, over 2^28 bytes) give a [`DecodeError`]
-//! naming the type and field; nothing panics and no allocation exceeds what the input can hold.
+//! naming the type and field; nothing panics and no allocation exceeds what the input can hold
+//! (elements that encode to no byte, such as the rows of an array whose inner dimension is 0,
+//! are valid and limited per message instead: see [`wire`]).
 
 mod error;
 pub mod wire;

@@ -4,8 +4,13 @@
 //! The reader is where hostile input is stopped: every read checks the remaining length first,
 //! and [`Reader::check_count`] refuses an array whose elements could not possibly fit in the
 //! remaining bytes *before* the generated code reserves memory for it, so an allocation never
-//! exceeds what the input can justify (at most `remaining × size_of::<T>()` for elements that
-//! encode to zero bytes, such as empty inner arrays).
+//! exceeds what the input can justify.
+//!
+//! Elements that encode to no byte at all (the rows of `double x[n][m]` when `m` is 0, or a
+//! struct without members) are valid, and no byte count can bound them. They draw instead on
+//! an allowance of [`Reader::zero_size_allowance`] elements per message (its length in bytes
+//! plus [`ZERO_SIZE_SLACK`]), summed over every array and nesting level: one such row per input
+//! byte (a `Vec` row costs 24 bytes of memory), and a little more for short messages.
 //!
 //! ```
 //! use lcmtypes::wire::{Reader, Writer};
@@ -23,11 +28,16 @@ pub use serde_json::{Map, Value};
 
 use crate::error::{DecodeError, FieldProblem, MAX_MESSAGE_SIZE};
 
+/// How many elements of zero encoded size a message may hold beyond one per byte of its length.
+pub const ZERO_SIZE_SLACK: usize = 1024;
+
 /// A cursor over a message's bytes.
 #[derive(Debug)]
 pub struct Reader<'a> {
     buf: &'a [u8],
     pos: usize,
+    /// Elements of zero encoded size still allowed in this message.
+    zero_size_left: usize,
 }
 
 macro_rules! read_be {
@@ -44,7 +54,12 @@ macro_rules! read_be {
 
 impl<'a> Reader<'a> {
     pub fn new(buf: &'a [u8]) -> Reader<'a> {
-        Reader { buf, pos: 0 }
+        Reader { buf, pos: 0, zero_size_left: Self::zero_size_allowance(buf.len()) }
+    }
+
+    /// How many elements that encode to no byte a message of `len` bytes may hold in total.
+    pub fn zero_size_allowance(len: usize) -> usize {
+        len.saturating_add(ZERO_SIZE_SLACK)
     }
 
     pub fn position(&self) -> usize {
@@ -103,10 +118,22 @@ impl<'a> Reader<'a> {
         Ok(self.take(n)?.to_vec())
     }
 
-    /// Refuses an array of `count` elements of at least `elem_min` bytes each (counted as 1 if 0)
-    /// that cannot fit in the remaining input: call before reserving memory for it.
-    pub fn check_count(&self, count: usize, elem_min: usize) -> Result<(), FieldProblem> {
-        let needed = count as u128 * elem_min.max(1) as u128;
+    /// Refuses an array of `count` elements of at least `elem_min` bytes each that cannot fit in
+    /// the remaining input: call before reserving memory for it. Elements of `elem_min` 0 are
+    /// taken from the message's allowance of such elements instead (see the module docs).
+    pub fn check_count(&mut self, count: usize, elem_min: usize) -> Result<(), FieldProblem> {
+        if elem_min == 0 {
+            if count > self.zero_size_left {
+                return Err(FieldProblem::TooManyEmptyElements {
+                    count,
+                    left: self.zero_size_left,
+                    allowance: Self::zero_size_allowance(self.buf.len()),
+                });
+            }
+            self.zero_size_left -= count;
+            return Ok(());
+        }
+        let needed = count as u128 * elem_min as u128;
         if needed > self.remaining() as u128 {
             return Err(FieldProblem::LengthExceedsInput { count, needed, remaining: self.remaining() });
         }

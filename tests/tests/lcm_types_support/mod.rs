@@ -261,3 +261,31 @@ impl<'a> Sampler<'a> {
         }
     }
 }
+
+pub fn hex(b: &[u8]) -> String {
+    b.iter().map(|x| format!("{x:02x}")).collect()
+}
+
+pub fn unhex(s: &str) -> Vec<u8> {
+    (0..s.len()).step_by(2).map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap()).collect()
+}
+
+/// lcm-gen's Python (types generated into `ppath`) on each `(type, value, our bytes)`: returns,
+/// per case, the bytes Python encodes `value` to and Python's decoding of our bytes.
+pub fn python_round_trip(ppath: &Path, cases: &[(String, Value, Vec<u8>)]) -> Vec<(Vec<u8>, Value)> {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let cases_path = dir.path().join("cases.json");
+    let out_path = dir.path().join("out.json");
+    let js: Vec<Value> =
+        cases.iter().map(|(t, v, b)| serde_json::json!({"type": t, "value": v, "hex": hex(b)})).collect();
+    std::fs::write(&cases_path, serde_json::to_string(&js).unwrap()).unwrap();
+    crosscheck(&[
+        "bytes",
+        ppath.to_str().expect("UTF-8 path"),
+        cases_path.to_str().unwrap(),
+        out_path.to_str().unwrap(),
+    ]);
+    let out: Vec<Value> = serde_json::from_str(&std::fs::read_to_string(&out_path).unwrap()).unwrap();
+    assert_eq!(out.len(), cases.len());
+    out.into_iter().map(|o| (unhex(o["py_hex"].as_str().expect("py_hex")), o["decoded"].clone())).collect()
+}
