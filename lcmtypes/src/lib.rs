@@ -7,7 +7,8 @@
 //! the `.lcm` file, `[T; N]` for fixed and `Vec<T>` for variable dimensions, the LCM constants
 //! as associated constants ([`cdsp::JointCommand::POSITION`]), and an implementation of
 //! [`LcmMessage`]. [`decode_any`] decodes any of them by fingerprint (for logs and spies),
-//! [`all_types`] lists them.
+//! [`all_types`] lists them, and [`catalog`] describes them (their `.lcm` sources) for the
+//! logs this build writes.
 //!
 //! ```
 //! use lcmtypes::{cdsp, LcmMessage};
@@ -26,6 +27,7 @@
 //! (elements that encode to no byte, such as the rows of an array whose inner dimension is 0,
 //! are valid and limited per message instead: see [`wire`]).
 
+pub mod catalog;
 mod error;
 pub mod wire;
 
@@ -143,7 +145,8 @@ mod tests {
             SimClock,
             TeachGuide,
             TrainRequest,
-            TrainStatus
+            TrainStatus,
+            TypeCatalog
         );
         panic!("no default for {name}")
     }

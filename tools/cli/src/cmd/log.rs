@@ -1,15 +1,30 @@
 //! `cdsp log …`: read LCM log files (as written by `lcm-logger` or our executors).
 //!
 //! `cdsp log cat FILE` prints every event as one JSON line
-//! `{"utime":…,"channel":…,"type":"cdsp.joint_state_t","msg":{…}}`, decoding our types by
-//! fingerprint; an event it cannot decode is printed with `"type":null` and an `"error"` instead
-//! of stopping the listing. `cdsp log info FILE` summarises channels, types and the time span.
+//! `{"utime":…,"channel":…,"type":"cdsp.joint_state_t","msg":{…}}`; an event it cannot decode
+//! is printed with `"type":null` and an `"error"` instead of stopping the listing.
+//! `cdsp log info FILE` summarises channels, types and the time span. `cdsp log export FILE
+//! --mcap OUT` writes an MCAP file (`log_export`).
+//!
+//! Types are resolved by fingerprint in a `lcm_typedb::TypeDb`: the `.lcm` files under each
+//! `--types DIR` first (they add types and override compiled ones), then the types compiled
+//! into this binary, then the type catalogs the log carries itself (an event on
+//! `CDSP_TYPE_CATALOG`, which `cdsp lab` and the session recorder put first): a log of an older
+//! or newer build, or of another project, decodes without its `.lcm` files at hand. A message
+//! decoded from a directory's or a catalog's definition says so in `"definition"`.
+//!
+//! ```text
+//! $ cdsp log cat session.lcmlog --channel HEARTBEAT_TRAINER | head -1
+//! {"utime":…,"channel":"HEARTBEAT_TRAINER","type":"cdsp.heartbeat_t","msg":{…}}
+//! $ cdsp log cat other.lcmlog --types ../other/lcmtypes
+//! ```
 
 use anyhow::Context as _;
+use lcm_typedb::{Decoded, Origin, TypeDb};
 use nodes::lcm::eventlog::{EventLog, LogEvent};
 use std::collections::BTreeMap;
 use std::io::Write;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(clap::Subcommand)]
 pub enum LogCommand {
@@ -20,20 +35,95 @@ pub enum LogCommand {
         /// Only events on this channel (exact name; repeatable).
         #[arg(long)]
         channel: Vec<String>,
+        /// Also decode the types defined by the .lcm files under DIR (recursively; repeatable,
+        /// all taken as one set); they override compiled types of the same fingerprint.
+        #[arg(long, value_name = "DIR")]
+        types: Vec<PathBuf>,
     },
     /// Per-channel counts, types and the time span of a log.
     Info {
         /// The LCM log file.
         file: PathBuf,
+        /// Also decode the types defined by the .lcm files under DIR (see `cat`).
+        #[arg(long, value_name = "DIR")]
+        types: Vec<PathBuf>,
+    },
+    /// Convert a log into another format (MCAP: one JSON-schema channel per LCM channel and type).
+    Export {
+        /// The LCM log file.
+        file: PathBuf,
+        /// Write an MCAP file here (Foxglove, Lichtblick, PlotJuggler open it).
+        #[arg(long, value_name = "OUT.mcap")]
+        mcap: PathBuf,
+        /// Only events on this channel (exact name; repeatable).
+        #[arg(long)]
+        channel: Vec<String>,
+        /// Also decode the types defined by the .lcm files under DIR (see `cat`).
+        #[arg(long, value_name = "DIR")]
+        types: Vec<PathBuf>,
     },
 }
 
+/// The type database of `--types DIR...` over the compiled types.
+pub fn type_db(dirs: &[PathBuf]) -> anyhow::Result<TypeDb> {
+    if dirs.is_empty() {
+        return Ok(TypeDb::compiled());
+    }
+    let refs: Vec<&Path> = dirs.iter().map(PathBuf::as_path).collect();
+    let names: Vec<String> = dirs.iter().map(|d| d.display().to_string()).collect();
+    TypeDb::load_dirs(&refs).with_context(|| format!("loading the LCM types under {}", names.join(", ")))
+}
+
+/// Decodes a log's events in order, learning the type catalogs it carries on the way.
+pub struct LogDecoder {
+    db: TypeDb,
+    file: String,
+}
+
+impl LogDecoder {
+    pub fn new(db: TypeDb, file: &Path) -> LogDecoder {
+        LogDecoder { db, file: file.display().to_string() }
+    }
+
+    pub fn db(&self) -> &TypeDb {
+        &self.db
+    }
+
+    /// Adds the definitions of `ev` if it is a type catalog (a broken one is reported on
+    /// stderr and otherwise ignored: the events are still listed).
+    pub fn learn(&mut self, ev: &LogEvent) {
+        if TypeDb::is_catalog(&ev.data) {
+            let label = format!("{} event {} on {}", self.file, ev.eventnum, ev.channel);
+            if let Err(e) = self.db.add_catalog_bytes(&ev.data, &label) {
+                eprintln!("cdsp log: ignoring the type catalog of {label}: {e}");
+            }
+        }
+    }
+
+    /// Decodes one event, after [`LogDecoder::learn`].
+    pub fn decode(&mut self, ev: &LogEvent) -> Result<Decoded, lcm_typedb::DecodeError> {
+        self.learn(ev);
+        self.db.decode(&ev.data)
+    }
+}
+
 /// One event as a JSON line; undecodable payloads are marked, never fatal.
-pub fn event_json(ev: &LogEvent) -> String {
+pub fn event_json(ev: &LogEvent, decoded: &Result<Decoded, lcm_typedb::DecodeError>) -> String {
     let head =
         format!("{{\"utime\":{},\"channel\":{}", ev.timestamp, serde_json::Value::String(ev.channel.clone()));
-    match lcmtypes::decode_any(&ev.data) {
-        Ok((ty, msg)) => format!("{head},\"type\":\"{ty}\",\"msg\":{msg}}}"),
+    match decoded {
+        Ok(d) => {
+            let definition = match d.origin {
+                Origin::Compiled => String::new(),
+                Origin::Dir => ",\"definition\":\"dir\"".into(),
+                Origin::Catalog => ",\"definition\":\"catalog\"".into(),
+            };
+            format!(
+                "{head},\"type\":{}{definition},\"msg\":{}}}",
+                serde_json::Value::String(d.type_name.clone()),
+                d.value
+            )
+        }
         Err(e) => format!(
             "{head},\"type\":null,\"size\":{},\"error\":{}}}",
             ev.data.len(),
@@ -44,22 +134,25 @@ pub fn event_json(ev: &LogEvent) -> String {
 
 pub fn run(cmd: LogCommand) -> anyhow::Result<()> {
     match cmd {
-        LogCommand::Cat { file, channel } => {
+        LogCommand::Cat { file, channel, types } => {
+            let mut dec = LogDecoder::new(type_db(&types)?, &file);
             let mut log = EventLog::open(&file)?;
             let stdout = std::io::stdout();
             let mut out = std::io::BufWriter::new(stdout.lock());
-            while let Some(ev) = log.read_next()? {
+            while let Some(ev) = log.read_next().with_context(|| format!("reading {}", file.display()))? {
                 if !channel.is_empty() && !channel.contains(&ev.channel) {
+                    dec.learn(&ev); // a catalog counts whatever --channel says
                     continue;
                 }
-                if writeln!(out, "{}", event_json(&ev)).is_err() {
+                if writeln!(out, "{}", event_json(&ev, &dec.decode(&ev))).is_err() {
                     return Ok(()); // downstream closed (e.g. `| head`)
                 }
             }
             out.flush().ok();
             Ok(())
         }
-        LogCommand::Info { file } => {
+        LogCommand::Info { file, types } => {
+            let mut dec = LogDecoder::new(type_db(&types)?, &file);
             let mut log = EventLog::open(&file)?;
             let mut per: BTreeMap<String, (u64, u64, BTreeMap<String, u64>)> = BTreeMap::new();
             let (mut first, mut last, mut n) = (i64::MAX, i64::MIN, 0u64);
@@ -67,9 +160,15 @@ pub fn run(cmd: LogCommand) -> anyhow::Result<()> {
                 n += 1;
                 first = first.min(ev.timestamp);
                 last = last.max(ev.timestamp);
-                let ty = lcmtypes::decode_any(&ev.data)
-                    .map(|(t, _)| t.to_string())
-                    .unwrap_or_else(|_| "(undecodable)".into());
+                let ty = match dec.decode(&ev) {
+                    Ok(d) if d.origin == Origin::Compiled => d.type_name,
+                    Ok(d) => format!(
+                        "{} ({})",
+                        d.type_name,
+                        if d.origin == Origin::Dir { "dir" } else { "catalog" }
+                    ),
+                    Err(_) => "(undecodable)".into(),
+                };
                 let e = per.entry(ev.channel).or_default();
                 e.0 += 1;
                 e.1 += ev.data.len() as u64;
@@ -84,6 +183,21 @@ pub fn run(cmd: LogCommand) -> anyhow::Result<()> {
             for (ch, (count, bytes, types)) in per {
                 let t: Vec<String> = types.into_iter().map(|(t, c)| format!("{t}×{c}")).collect();
                 println!("{ch:<28} {count:>8} {bytes:>12}  {}", t.join(", "));
+            }
+            Ok(())
+        }
+        LogCommand::Export { file, mcap, channel, types } => {
+            let dec = LogDecoder::new(type_db(&types)?, &file);
+            let s = super::log_export::export_mcap(&file, &mcap, dec, &channel)?;
+            eprintln!(
+                "cdsp log export: wrote {}: {} messages on {} channels with {} schemas",
+                mcap.display(),
+                s.messages,
+                s.channels,
+                s.schemas
+            );
+            for (ch, (count, error)) in &s.undecodable {
+                eprintln!("cdsp log export: {count} events on {ch} not exported (undecodable: {error})");
             }
             Ok(())
         }

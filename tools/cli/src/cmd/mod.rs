@@ -8,5 +8,6 @@ pub mod lab;
 pub mod lab_plots;
 pub mod lcm;
 pub mod log;
+pub mod log_export;
 pub mod robot;
 pub mod train;
