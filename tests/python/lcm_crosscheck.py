@@ -11,6 +11,8 @@ Commands:
   fingerprints PPATH              print {"pkg.type_t": "0x<16 hex>", ...} for every generated type
   bytes PPATH CASES OUT           CASES: [{"type", "value", "hex"}]; writes [{"type", "py_hex",
                                   "decoded"}]: lcm-gen's encoding of `value` and its decoding of `hex`
+  encode PPATH CASES OUT          CASES: [{"type", "value"}]; writes [{"type", "py_hex"}]: lcm-gen's
+                                  encoding of `value` (for types only the Python side has)
   subscribe URL PPATH CHANNEL N TIMEOUT
                                   receive N messages on CHANNEL (a regex) over LCM, decode each by
                                   fingerprint, print one JSON line {"channel","type","value"} each
@@ -129,6 +131,18 @@ def cmd_bytes(ppath, cases_path, out_path):
         json.dump(out, f)
 
 
+def cmd_encode(ppath, cases_path, out_path):
+    types = load_types(ppath)
+    with open(cases_path) as f:
+        cases = json.load(f)
+    out = []
+    for case in cases:
+        cls = class_of(types, case["type"])
+        out.append({"type": case["type"], "py_hex": from_json(types, cls, case["value"]).encode().hex()})
+    with open(out_path, "w") as f:
+        json.dump(out, f)
+
+
 def cmd_subscribe(url, ppath, channel, n, timeout):
     import lcm
 
@@ -180,6 +194,8 @@ def main(argv):
         cmd_fingerprints(*args)
     elif cmd == "bytes" and len(args) == 3:
         cmd_bytes(*args)
+    elif cmd == "encode" and len(args) == 3:
+        cmd_encode(*args)
     elif cmd == "subscribe" and len(args) == 5:
         cmd_subscribe(*args)
     elif cmd == "publish" and len(args) == 4:

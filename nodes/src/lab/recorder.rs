@@ -6,7 +6,8 @@
 //! receive times. The recorder is a lockstep follower like any node: the driver waits for it
 //! every tick, so it never falls behind and never drops; and it stamps each event with the
 //! simulated time it was delivered at, so two runs of a session give identical logs, timestamps
-//! included.
+//! included. Its first event is this build's type catalog (`lcmtypes::catalog`, at time 0, the
+//! session's start), so the log can be decoded by a build that lacks some of its types.
 
 use super::channels as ch;
 use crate::lcm::eventlog::{EventLog, LogEvent};
@@ -46,9 +47,16 @@ pub struct Recorder {
 }
 
 impl Recorder {
-    /// Records into a new log at `path`.
+    /// Records into a new log at `path`, whose first event is this build's type catalog.
     pub fn create(path: &std::path::Path) -> Result<Self, crate::lcm::LcmError> {
-        Ok(Self { log: EventLog::create(path)?, written: 0 })
+        let mut log = EventLog::create(path)?;
+        log.write(&LogEvent {
+            eventnum: 0,
+            timestamp: 0,
+            channel: lcmtypes::catalog::CHANNEL.to_owned(),
+            data: lcmtypes::catalog::this_build_bytes(0),
+        })?;
+        Ok(Self { log, written: 1 })
     }
 }
 

@@ -118,6 +118,16 @@ fn reduced_lab_session_is_deterministic_and_succeeds() {
             );
         }
     }
+    // Both logs describe their own types: the catalog comes before any node's message.
+    for log in ["session.lcmlog", "session.recorded.lcmlog"] {
+        let events = EventLog::open(a.join(log)).unwrap().read_all().unwrap();
+        let first =
+            events.iter().position(|e| !matches!(e.channel.as_str(), "LAB_LOGGER_PROBE" | "LCM_SELF_TEST"));
+        let cat = &events[first.unwrap()];
+        assert_eq!(cat.channel, lcmtypes::catalog::CHANNEL, "{log}: the first event is not the type catalog");
+        assert_eq!(cat.data, lcmtypes::catalog::this_build_bytes(0), "{log}");
+        assert_eq!(events.iter().filter(|e| e.channel == lcmtypes::catalog::CHANNEL).count(), 1, "{log}");
+    }
     for f in [
         "report.md",
         "plots/wire-insertion_3d.svg",

@@ -187,3 +187,51 @@ fn undecodable_and_truncated_events_are_listed_with_their_error() {
     assert_eq!(l[4]["type"], "cdsp.demonstration_t");
     assert_eq!(l[4]["msg"]["joint_angles"], json!([[], [], []]));
 }
+
+/// The type catalog another build would write for the types of [`OTHER`].
+fn other_catalog() -> cdsp::TypeCatalog {
+    let set = lcmgen::TypeSet::from_sources(&[("nav/waypoint_t.lcm", OTHER)]).unwrap();
+    let list = set.list();
+    cdsp::TypeCatalog {
+        utime: 0,
+        build: "other 2.0".into(),
+        num_files: 1,
+        file_names: vec!["nav/waypoint_t.lcm".into()],
+        sources: vec![OTHER.into()],
+        num_types: list.len() as i32,
+        type_names: list.iter().map(|(n, _)| n.clone()).collect(),
+        fingerprints: list.iter().map(|(_, f)| *f as i64).collect(),
+    }
+}
+
+#[test]
+fn a_log_with_its_own_catalog_decodes_types_this_build_lacks() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("other.lcmlog");
+    let cat = other_catalog();
+    let fp =
+        cat.fingerprints[cat.type_names.iter().position(|n| n == "other.nav.waypoint_t").unwrap()] as u64;
+    write_log(&log, &[("CDSP_TYPE_CATALOG", cat.encode().unwrap()), ("WAYPOINT", waypoint(fp))]);
+    let out = cdsp_log(&["cat", log.to_str().unwrap(), "--channel", "WAYPOINT"]);
+    let l = lines(&out);
+    assert_eq!(l.len(), 1, "--channel filters the catalog out of the listing, not out of the types");
+    assert_eq!(l[0]["type"], "other.nav.waypoint_t");
+    assert_eq!(l[0]["definition"], "catalog");
+    assert_eq!(l[0]["msg"]["xy"], json!([[1.5, -2.0], [0.25, 8.0]]));
+    assert_eq!(l[0]["msg"]["tags"][1]["raw"], json!([255, 0, 7]));
+
+    // a broken catalog is reported and the listing goes on
+    let mut bad = other_catalog();
+    bad.sources[0] = bad.sources[0].replace("string  frame;", "string  frame");
+    write_log(&log, &[("CDSP_TYPE_CATALOG", bad.encode().unwrap()), ("WAYPOINT", waypoint(fp))]);
+    let out = cdsp_log(&["cat", log.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    let at = format!("{} (event 0, CDSP_TYPE_CATALOG)/nav/waypoint_t.lcm:8:5", log.display());
+    assert!(
+        err.starts_with(&format!("cdsp log: ignoring a type catalog: {at}: expected `;` or `,`")),
+        "{err}"
+    );
+    let l = lines(&out);
+    assert_eq!(l[0]["type"], "cdsp.type_catalog_t");
+    assert!(l[1]["type"].is_null());
+}

@@ -156,8 +156,9 @@ impl TypeDb {
     /// Adds the `.lcm` files under `dirs` as one set: a syntax error names file, line and column;
     /// a type defined twice is refused naming both places; a directory without `.lcm` files is
     /// refused. Its types override known ones of the same fingerprint (so do those of a later
-    /// call). Types it uses without defining are taken from the compiled types. Returns how many
-    /// types it defines.
+    /// call); of its own types with one fingerprint (the same members: they decode alike) the
+    /// first by name names them all. Types it uses without defining are taken from the compiled
+    /// types. Returns how many types it defines.
     pub fn add_dirs(&mut self, dirs: &[&Path]) -> Result<usize, LoadError> {
         let mut files = Vec::new();
         for d in dirs {
@@ -183,10 +184,12 @@ impl TypeDb {
         let own: BTreeSet<String> =
             files.iter().flat_map(|f| f.structs.iter().map(|s| s.name.full())).collect();
         let set = self.resolve(files)?;
-        set.check_unique_fingerprints()?;
         let table = Arc::new(Table::new(set));
+        let mut taken = BTreeSet::new();
         for (idx, t) in table.types.iter().enumerate() {
-            if own.contains(&t.name) {
+            // Types of one fingerprint have the same members, so they decode alike: the first by
+            // name gives its name to all of them.
+            if own.contains(&t.name) && taken.insert(t.fingerprint) {
                 self.dirs.insert(t.fingerprint, Entry { table: table.clone(), idx });
             }
         }

@@ -1,7 +1,8 @@
 //! `cdsp lab`: the main job, the paper's Sect. 5.3 experiment end to end on the emulated Baxter.
 //!
 //! Starts every node as its own process over LCM udpm on loopback (a port of its own), records
-//! every channel with `lcm-logger` into `DIR/session.lcmlog`, and lets the simulated demonstrator
+//! every channel with `lcm-logger` into `DIR/session.lcmlog` (whose first event after the logger's
+//! probe is this build's type catalog on `CDSP_TYPE_CATALOG`), and lets the simulated demonstrator
 //! run the session: demonstrations, training, then the trials of each task. By default the driver
 //! owns a lockstep simulated clock (as fast as the machine runs, deterministic); `--realtime`
 //! runs every node live against the wall clock (watch it with `lcm-spy`).
@@ -161,6 +162,11 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
             bail!("lcm-logger recorded nothing within 15 s on {url}: is multicast routable? (ip route add 224.0.0.0/4 dev lo)");
         }
     }
+    // The definitions of every type, before any node runs, so the log describes itself (no
+    // node subscribes to this channel, and the lockstep driver, not started yet, never counts
+    // it). Stamped 0 in lockstep, the session's start, so two runs log the same bytes.
+    let catalog_utime = if a.realtime { nodes::runtime::live::wall_utime() } else { 0 };
+    lcm.publish(lcmtypes::catalog::CHANNEL, &lcmtypes::catalog::this_build_bytes(catalog_utime))?;
 
     // 2. The nodes.
     let s = |x: u64| (a.seed.wrapping_mul(1000) + x).to_string();

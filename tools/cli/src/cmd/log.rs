@@ -93,9 +93,9 @@ impl LogDecoder {
     /// stderr and otherwise ignored: the events are still listed).
     pub fn learn(&mut self, ev: &LogEvent) {
         if TypeDb::is_catalog(&ev.data) {
-            let label = format!("{} event {} on {}", self.file, ev.eventnum, ev.channel);
+            let label = format!("{} (event {}, {})", self.file, ev.eventnum, ev.channel);
             if let Err(e) = self.db.add_catalog_bytes(&ev.data, &label) {
-                eprintln!("cdsp log: ignoring the type catalog of {label}: {e}");
+                eprintln!("cdsp log: ignoring a type catalog: {e}");
             }
         }
     }
