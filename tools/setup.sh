@@ -14,7 +14,10 @@ APT_PACKAGES=(
   libopenblas-dev gfortran            # clarabel's SDP path (BLAS/LAPACK)
   python3-venv python3-pip
 )
-PY_PACKAGES=(lcm==1.5.3)
+# lcm: the Python side of the LCM cross-checks (and lcm-gen 1.5.3); mcap: the independent reader
+# that checks `cdsp log export --mcap`. PY_IMPORTS are their module names, in the same order.
+PY_PACKAGES=(lcm==1.5.3 mcap==1.6.0)
+PY_IMPORTS=(lcm mcap)
 
 log() { printf '\n== %s\n' "$*" >&2; }
 
@@ -36,12 +39,18 @@ ensure_apt() {
 }
 
 ensure_venv() {
-  if [ -x "$ROOT/.venv/bin/python" ] && "$ROOT/.venv/bin/python" -c "import lcm" 2>/dev/null; then
-    return 0
+  if [ ! -x "$ROOT/.venv/bin/python" ]; then
+    log "creating $ROOT/.venv"
+    python3 -m venv "$ROOT/.venv"
   fi
-  log "creating $ROOT/.venv with ${PY_PACKAGES[*]}"
-  python3 -m venv "$ROOT/.venv"
-  "$ROOT/.venv/bin/python" -m pip install -q --disable-pip-version-check "${PY_PACKAGES[@]}"
+  # Only what is missing, so a venv made before a package was added gets it too.
+  local missing=() i
+  for i in "${!PY_PACKAGES[@]}"; do
+    "$ROOT/.venv/bin/python" -c "import ${PY_IMPORTS[$i]}" 2>/dev/null || missing+=("${PY_PACKAGES[$i]}")
+  done
+  if [ ${#missing[@]} -eq 0 ]; then return 0; fi
+  log "installing into $ROOT/.venv: ${missing[*]}"
+  "$ROOT/.venv/bin/python" -m pip install -q --disable-pip-version-check "${missing[@]}"
 }
 
 ensure_lasa() {
