@@ -117,30 +117,30 @@ def cmd_fingerprints(ppath):
     print(json.dumps({name: "0x%016x" % fingerprint(cls) for name, cls in sorted(types.items())}))
 
 
-def cmd_bytes(ppath, cases_path, out_path):
+def each_case(ppath, cases_path, out_path, row):
+    """Writes to out_path the list of row(types, cls, case) over the cases of cases_path."""
     types = load_types(ppath)
     with open(cases_path) as f:
         cases = json.load(f)
-    out = []
-    for case in cases:
-        cls = class_of(types, case["type"])
-        encoded = from_json(types, cls, case["value"]).encode()
-        decoded = to_json(types, cls.decode(bytes.fromhex(case["hex"])))
-        out.append({"type": case["type"], "py_hex": encoded.hex(), "decoded": decoded})
+    out = [row(types, class_of(types, case["type"]), case) for case in cases]
     with open(out_path, "w") as f:
         json.dump(out, f)
+
+
+def cmd_bytes(ppath, cases_path, out_path):
+    def row(types, cls, case):
+        encoded = from_json(types, cls, case["value"]).encode()
+        decoded = to_json(types, cls.decode(bytes.fromhex(case["hex"])))
+        return {"type": case["type"], "py_hex": encoded.hex(), "decoded": decoded}
+
+    each_case(ppath, cases_path, out_path, row)
 
 
 def cmd_encode(ppath, cases_path, out_path):
-    types = load_types(ppath)
-    with open(cases_path) as f:
-        cases = json.load(f)
-    out = []
-    for case in cases:
-        cls = class_of(types, case["type"])
-        out.append({"type": case["type"], "py_hex": from_json(types, cls, case["value"]).encode().hex()})
-    with open(out_path, "w") as f:
-        json.dump(out, f)
+    def row(types, cls, case):
+        return {"type": case["type"], "py_hex": from_json(types, cls, case["value"]).encode().hex()}
+
+    each_case(ppath, cases_path, out_path, row)
 
 
 def cmd_subscribe(url, ppath, channel, n, timeout):

@@ -6,12 +6,15 @@
 //! values back, by fingerprint. Truncated and mutated bytes give errors, never panics. And for
 //! the compiled types, dynamic and generated decoders agree value for value and error for error.
 
+#[path = "lcm_types_support/counting_alloc.rs"]
+mod counting_alloc;
 #[path = "lcm_types_support/mod.rs"]
 mod support;
 
 use std::fmt::Write as _;
 use std::path::Path;
 
+use counting_alloc::{justified, measured};
 use lcm_typedb::{Origin, TypeDb};
 use lcmgen::{Primitive, TypeSet};
 use rand::{Rng, SeedableRng};
@@ -250,7 +253,8 @@ fn the_dynamic_decoder_agrees_with_the_generated_code_on_every_compiled_type() {
                     }
                     _ => {}
                 }
-                let ours = db.decode(&m).map(|d| d.value).map_err(|e| e.to_string());
+                let (ours, largest) = measured(|| db.decode(&m).map(|d| d.value).map_err(|e| e.to_string()));
+                assert!(largest <= justified(m.len()), "{name}: allocated {largest} for {} bytes", m.len());
                 let theirs = decode_any(&m).map(|(_, v)| v).map_err(|e| e.to_string());
                 match (&ours, &theirs) {
                     // the unknown-fingerprint wording differs (which database); the rest may not

@@ -5,56 +5,18 @@
 //! the input justifies: such elements draw on a per-message allowance (message length + 1024),
 //! summed over every array and nesting level.
 
+#[path = "lcm_types_support/counting_alloc.rs"]
+mod counting_alloc;
 #[path = "lcm_types_support/mod.rs"]
 mod support;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
+use counting_alloc::{justified, measured};
 use lcmtypes::cdsp::Demonstration;
 use lcmtypes::fixtures::lcmtest::EmptyRows;
 use lcmtypes::wire::{Reader, Writer, ZERO_SIZE_SLACK};
 use lcmtypes::{DecodeError, FieldProblem, LcmMessage};
 use serde_json::Value;
 use support::*;
-
-/// Records the largest single allocation of the current thread.
-struct Counting;
-
-thread_local! {
-    static LARGEST: Cell<usize> = const { Cell::new(0) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let _ = LARGEST.try_with(|m| m.set(m.get().max(layout.size())));
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        let _ = LARGEST.try_with(|m| m.set(m.get().max(new_size)));
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn measured<T>(f: impl FnOnce() -> T) -> (T, usize) {
-    LARGEST.with(|m| m.set(0));
-    let r = f();
-    (r, LARGEST.with(|m| m.get()))
-}
-
-/// The same bound as `lcm_types_hostile.rs`: a few machine words per input byte plus slack.
-fn justified(input_len: usize) -> usize {
-    64 * input_len + 64 * 1024
-}
 
 /// The message of the issue: three samples of an arm with no joints.
 fn demonstration_without_joints() -> Demonstration {
@@ -130,10 +92,24 @@ fn raw_empty_rows(rows_n: i32, a: i32, b: i32, num_nothing: i32) -> Vec<u8> {
     w.into_bytes()
 }
 
+/// The field error of decoding `bytes` with the generated code, and the largest allocation of
+/// it or of the run-time decoder (`lcm_typedb`), which must fail with the same message.
 fn problem(bytes: &[u8]) -> (String, FieldProblem, usize) {
     let (r, largest) = measured(|| EmptyRows::decode(bytes));
+    let dirs = compiled_dirs();
+    let mut db = lcm_typedb::TypeDb::empty();
+    db.add_dirs(&dirs.iter().map(|d| d.as_path()).collect::<Vec<_>>()).unwrap();
+    let (dynamic, largest_dynamic) = measured(|| db.decode(bytes));
     match r {
-        Err(DecodeError::Field { field, problem, .. }) => (field, problem, largest),
+        Err(DecodeError::Field { field, problem, .. }) => {
+            let e = DecodeError::Field {
+                type_name: "lcmtest.empty_rows_t",
+                field: field.clone(),
+                problem: problem.clone(),
+            };
+            assert_eq!(dynamic.unwrap_err().to_string(), e.to_string());
+            (field, problem, largest.max(largest_dynamic))
+        }
         other => panic!("expected a field error, got {other:?}"),
     }
 }

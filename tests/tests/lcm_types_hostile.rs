@@ -7,12 +7,12 @@
 //! `CDSP_LCM_STRESS_ITERS=N` sets the number of iterations of the seeded random-mutation stress
 //! test (default 20000; CI can raise it, see docs/fuzz.md).
 
+#[path = "lcm_types_support/counting_alloc.rs"]
+mod counting_alloc;
 #[path = "lcm_types_support/mod.rs"]
 mod support;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
+use counting_alloc::{justified, measured};
 use lcmtypes::cdsp::{Gmm, Heartbeat, JointState, PoseModel};
 use lcmtypes::wire::Writer;
 use lcmtypes::{DecodeError, EncodeError, FieldProblem, LcmMessage};
@@ -20,46 +20,6 @@ use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use support::*;
-
-/// Records the largest single allocation of the current thread.
-struct Counting;
-
-thread_local! {
-    static LARGEST: Cell<usize> = const { Cell::new(0) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let _ = LARGEST.try_with(|m| m.set(m.get().max(layout.size())));
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        let _ = LARGEST.try_with(|m| m.set(m.get().max(new_size)));
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-
-/// Decodes `bytes` with `f` and returns the result with the largest allocation it made.
-fn measured<T>(f: impl FnOnce() -> T) -> (T, usize) {
-    LARGEST.with(|m| m.set(0));
-    let r = f();
-    (r, LARGEST.with(|m| m.get()))
-}
-
-/// What the input can justify: a few machine words per input byte (a `Vec<String>` element is
-/// 24 bytes for an encoding of at least 5), plus slack for JSON building and error strings.
-fn justified(input_len: usize) -> usize {
-    64 * input_len + 64 * 1024
-}
 
 fn samples() -> Vec<(&'static str, Vec<u8>)> {
     let set = type_set(&compiled_dirs());

@@ -7,7 +7,7 @@ use lcmtypes::FieldProblem;
 pub enum LoadError {
     /// A syntax error (with file, line and column), a type defined twice (with both places), a
     /// member of an unknown type, a file that cannot be read, a directory without `.lcm` files.
-    #[error("{0}")]
+    #[error(transparent)]
     Lcm(#[from] lcmgen::Error),
     #[error("{label}: not a type catalog: {error}")]
     NotACatalog { label: String, error: lcmtypes::DecodeError },
