@@ -7,7 +7,8 @@
 //! the `.lcm` file, `[T; N]` for fixed and `Vec<T>` for variable dimensions, the LCM constants
 //! as associated constants ([`cdsp::JointCommand::POSITION`]), and an implementation of
 //! [`LcmMessage`]. [`decode_any`] decodes any of them by fingerprint (for logs and spies),
-//! [`all_types`] lists them.
+//! [`all_types`] lists them, and [`catalog`] describes them (their `.lcm` sources) for the
+//! logs this build writes.
 //!
 //! ```
 //! use lcmtypes::{cdsp, LcmMessage};
@@ -22,8 +23,11 @@
 //!
 //! Decoding is defensive: hostile bytes (truncated, wrong fingerprint, negative or huge lengths,
 //! bad UTF-8, a string without its NUL, trailing bytes, over 2^28 bytes) give a [`DecodeError`]
-//! naming the type and field; nothing panics and no allocation exceeds what the input can hold.
+//! naming the type and field; nothing panics and no allocation exceeds what the input can hold
+//! (elements that encode to no byte, such as the rows of an array whose inner dimension is 0,
+//! are valid and limited per message instead: see [`wire`]).
 
+pub mod catalog;
 mod error;
 pub mod wire;
 
@@ -141,7 +145,8 @@ mod tests {
             SimClock,
             TeachGuide,
             TrainRequest,
-            TrainStatus
+            TrainStatus,
+            TypeCatalog
         );
         panic!("no default for {name}")
     }

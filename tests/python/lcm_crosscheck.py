@@ -11,6 +11,8 @@ Commands:
   fingerprints PPATH              print {"pkg.type_t": "0x<16 hex>", ...} for every generated type
   bytes PPATH CASES OUT           CASES: [{"type", "value", "hex"}]; writes [{"type", "py_hex",
                                   "decoded"}]: lcm-gen's encoding of `value` and its decoding of `hex`
+  encode PPATH CASES OUT          CASES: [{"type", "value"}]; writes [{"type", "py_hex"}]: lcm-gen's
+                                  encoding of `value` (for types only the Python side has)
   subscribe URL PPATH CHANNEL N TIMEOUT
                                   receive N messages on CHANNEL (a regex) over LCM, decode each by
                                   fingerprint, print one JSON line {"channel","type","value"} each
@@ -115,18 +117,30 @@ def cmd_fingerprints(ppath):
     print(json.dumps({name: "0x%016x" % fingerprint(cls) for name, cls in sorted(types.items())}))
 
 
-def cmd_bytes(ppath, cases_path, out_path):
+def each_case(ppath, cases_path, out_path, row):
+    """Writes to out_path the list of row(types, cls, case) over the cases of cases_path."""
     types = load_types(ppath)
     with open(cases_path) as f:
         cases = json.load(f)
-    out = []
-    for case in cases:
-        cls = class_of(types, case["type"])
-        encoded = from_json(types, cls, case["value"]).encode()
-        decoded = to_json(types, cls.decode(bytes.fromhex(case["hex"])))
-        out.append({"type": case["type"], "py_hex": encoded.hex(), "decoded": decoded})
+    out = [row(types, class_of(types, case["type"]), case) for case in cases]
     with open(out_path, "w") as f:
         json.dump(out, f)
+
+
+def cmd_bytes(ppath, cases_path, out_path):
+    def row(types, cls, case):
+        encoded = from_json(types, cls, case["value"]).encode()
+        decoded = to_json(types, cls.decode(bytes.fromhex(case["hex"])))
+        return {"type": case["type"], "py_hex": encoded.hex(), "decoded": decoded}
+
+    each_case(ppath, cases_path, out_path, row)
+
+
+def cmd_encode(ppath, cases_path, out_path):
+    def row(types, cls, case):
+        return {"type": case["type"], "py_hex": from_json(types, cls, case["value"]).encode().hex()}
+
+    each_case(ppath, cases_path, out_path, row)
 
 
 def cmd_subscribe(url, ppath, channel, n, timeout):
@@ -180,6 +194,8 @@ def main(argv):
         cmd_fingerprints(*args)
     elif cmd == "bytes" and len(args) == 3:
         cmd_bytes(*args)
+    elif cmd == "encode" and len(args) == 3:
+        cmd_encode(*args)
     elif cmd == "subscribe" and len(args) == 5:
         cmd_subscribe(*args)
     elif cmd == "publish" and len(args) == 4:

@@ -13,6 +13,7 @@ pub mod log_filter;
 pub mod log_read;
 pub mod log_slice;
 pub mod logdiff;
+pub mod log_export;
 pub mod robot;
 pub mod spy;
 pub mod train;
