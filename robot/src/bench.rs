@@ -22,10 +22,11 @@ use std::collections::BTreeMap;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::arm::Arm;
 use crate::budget::{Clock, ClockBudget};
 use crate::error::RobotError;
 use crate::ik::{IkOptions, IkTarget};
-use crate::model::{Arm, Baxter, JointVector};
+use crate::model::{Baxter, JointVector};
 
 /// Benchmark settings.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]

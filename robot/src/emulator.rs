@@ -41,9 +41,10 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
+use crate::arm::DOF;
 use crate::error::{check_finite, RobotError};
 use crate::linalg::solve_normal;
-use crate::model::{ArmModel, JointVector, DOF};
+use crate::model::{ArmModel, JointVector};
 use crate::pose::{checked_unit, rotation_log, Pose};
 
 /// Baxter's joint command modes (the numeric codes are Rethink's).

@@ -10,7 +10,7 @@
 //! assert!(matches!(err, RobotError::WrongJointCount { expected: 7, got: 6, .. }));
 //! ```
 
-use crate::model::Arm;
+use crate::arm::{Arm, UnknownArm};
 
 /// Errors of the robot model, kinematics and emulator.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -34,8 +34,8 @@ pub enum RobotError {
     #[error("{what}: quaternion norm {norm:.6} is not close to 1 (allowed |norm - 1| <= {tolerance}); give a unit quaternion w,x,y,z")]
     NonUnitQuaternion { what: String, norm: f64, tolerance: f64 },
     /// An arm name other than left / right.
-    #[error("unknown arm {0:?}: use left or right")]
-    UnknownArm(String),
+    #[error(transparent)]
+    UnknownArm(#[from] UnknownArm),
     /// A joint name that is not one of the arm's joints.
     #[error("unknown joint name {name:?} for the {arm} arm (expected one of {expected:?})")]
     UnknownJoint { name: String, arm: Arm, expected: Vec<String> },

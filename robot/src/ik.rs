@@ -34,10 +34,11 @@ use nalgebra::{Matrix3, SVector, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::arm::DOF;
 use crate::budget::Budget;
 use crate::error::{check_finite, RobotError};
 use crate::linalg::solve_normal;
-use crate::model::{ArmModel, Jacobian, JointVector, DOF};
+use crate::model::{ArmModel, Jacobian, JointVector};
 use crate::pose::{checked_unit, rotation_log, Pose};
 
 type Vec6 = SVector<f64, 6>;

@@ -14,6 +14,7 @@
 //! assert!((p.position - nalgebra::Vector3::new(0.8151, 1.0101, 0.3210)).norm() < 1e-3);
 //! ```
 
+pub mod arm;
 pub mod bench;
 pub mod budget;
 pub mod emulator;
@@ -23,10 +24,11 @@ mod linalg;
 pub mod model;
 pub mod pose;
 
+pub use arm::{Arm, UnknownArm, DOF, JOINT_SUFFIXES};
 pub use budget::{AttemptBudget, Budget, Clock, ClockBudget};
 pub use emulator::{Emulator, EmulatorConfig, JointCommand, JointMode, JointState, TeachTarget};
 pub use error::RobotError;
 pub use ik::{IkOptions, IkRequest, IkResponse, IkSolution, IkTarget, SeedMode, SeedUsed};
-pub use model::{Arm, ArmModel, Baxter, Jacobian, JointSpec, JointVector, DOF, JOINT_SUFFIXES};
+pub use model::{ArmModel, Baxter, Jacobian, JointSpec, JointVector};
 pub use nalgebra;
 pub use pose::Pose;

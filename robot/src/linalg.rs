@@ -7,7 +7,8 @@
 //! let dq = solve_normal(&jac, &e, 6, 1e-3, &[false; 7]); // Option<[f64; 7]>: None if not PD
 //! ```
 
-use crate::model::{Jacobian, DOF};
+use crate::arm::DOF;
+use crate::model::Jacobian;
 
 /// Solves `(JᵀWJ + λI) x = JᵀW e`, where W keeps the first `rows` rows (6 = full pose,
 /// 3 = position only), with the `frozen` joints held at zero. `None` if the system is not

@@ -13,19 +13,11 @@
 //! assert!((pose.position.x - 0.8151).abs() < 1e-3);
 //! ```
 
-use std::fmt;
-use std::str::FromStr;
-
 use nalgebra::{Isometry3, Matrix3, SMatrix, Translation3, Unit, UnitQuaternion, Vector3};
 
+use crate::arm::{Arm, DOF};
 use crate::error::{check_finite, RobotError};
 use crate::pose::Pose;
-
-/// Degrees of freedom of one Baxter arm.
-pub const DOF: usize = 7;
-
-/// Joint name suffixes in chain order (the joint names are `left_s0`, …, `right_w2`).
-pub const JOINT_SUFFIXES: [&str; DOF] = ["s0", "s1", "e0", "e1", "w0", "w1", "w2"];
 
 /// The URDF shipped with the crate.
 pub const BAXTER_URDF: &str = include_str!("../urdf/baxter.urdf");
@@ -35,54 +27,6 @@ pub type Jacobian = SMatrix<f64, 6, DOF>;
 
 /// Joint angles of one arm, in chain order s0, s1, e0, e1, w0, w1, w2 (radians).
 pub type JointVector = [f64; DOF];
-
-/// Which arm.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Arm {
-    Left,
-    Right,
-}
-
-impl Arm {
-    /// Both arms, left first.
-    pub const BOTH: [Arm; 2] = [Arm::Left, Arm::Right];
-
-    /// The URDF name prefix, `left` or `right`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Arm::Left => "left",
-            Arm::Right => "right",
-        }
-    }
-
-    /// The full joint names of this arm in chain order.
-    pub fn joint_names(self) -> [String; DOF] {
-        JOINT_SUFFIXES.map(|s| format!("{}_{s}", self.name()))
-    }
-
-    /// The URDF link of the gripper frame (`left_gripper`).
-    pub fn gripper_link(self) -> String {
-        format!("{}_gripper", self.name())
-    }
-}
-
-impl fmt::Display for Arm {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl FromStr for Arm {
-    type Err = RobotError;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s.trim().to_ascii_lowercase().as_str() {
-            "left" => Ok(Arm::Left),
-            "right" => Ok(Arm::Right),
-            other => Err(RobotError::UnknownArm(other.to_string())),
-        }
-    }
-}
 
 /// One revolute joint's name and limits, as the URDF gives them.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
