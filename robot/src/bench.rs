@@ -6,6 +6,14 @@
 //! seeded with the true configuration perturbed by up to ±0.1 rad per joint. Every reported
 //! success is re-checked with an independent FK evaluation.
 //!
+//! Stream run (time per command while following): per arm, `n / stream_steps` pose streams, each
+//! the FK poses of a straight joint-space path of `stream_steps` commands at `stream_dt` (start
+//! uniform within the limits less 0.1 rad, every joint moving by up to ±`stream_joint_step` per
+//! command). Each stream is followed twice, alternately: by tracking IK seeded from its previous
+//! solution with global IK when it fails (the driver's per-command path before the follower) and
+//! by the [`Follower`](crate::Follower), both to the driver's tolerance 1e-8 m / 1e-8 rad with a
+//! 0.02 rad limit margin.
+//!
 //! ```
 //! use robot::{bench::{run_ik_benchmark, IkBenchConfig}, Baxter, Clock};
 //! use std::cell::Cell;
@@ -23,8 +31,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::arm::Arm;
-use crate::budget::{Clock, ClockBudget};
+use crate::budget::{AttemptBudget, Clock, ClockBudget};
 use crate::error::RobotError;
+use crate::follow::{FollowOptions, FollowOutcome, Follower};
 use crate::ik::{IkOptions, IkTarget};
 use crate::model::{Baxter, JointVector};
 
@@ -43,6 +52,12 @@ pub struct IkBenchConfig {
     pub tol_position: f64,
     /// Rotation tolerance (rad).
     pub tol_rotation: f64,
+    /// Stream run: commands per stream.
+    pub stream_steps: usize,
+    /// Stream run: command period (s).
+    pub stream_dt: f64,
+    /// Stream run: largest joint motion per command (rad).
+    pub stream_joint_step: f64,
 }
 
 impl Default for IkBenchConfig {
@@ -54,6 +69,9 @@ impl Default for IkBenchConfig {
             tracking_perturbation: 0.1,
             tol_position: 1e-5,
             tol_rotation: 1e-5,
+            stream_steps: 20,
+            stream_dt: 0.01,
+            stream_joint_step: 0.01,
         }
     }
 }
@@ -98,12 +116,64 @@ impl IkStats {
     }
 }
 
-/// Both runs, over both arms and per arm.
+/// Per-command figures of following pose streams.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct StreamStats {
+    /// Commands followed.
+    pub commands: usize,
+    /// Commands whose answer reaches its target to the tolerance (re-checked by FK).
+    pub reached: usize,
+    /// Fraction reached, 0..1.
+    pub reach_rate: f64,
+    /// Time per command (µs).
+    pub mean_us: f64,
+    pub median_us: f64,
+    pub p99_us: f64,
+    /// Largest joint motion of one command over all streams (rad).
+    pub max_step_rad: f64,
+}
+
+impl StreamStats {
+    fn from_acc(acc: &mut StreamAcc) -> Self {
+        let t = IkStats::from_samples(&mut acc.times, acc.reached, 0);
+        StreamStats {
+            commands: t.n,
+            reached: acc.reached,
+            reach_rate: t.solve_rate,
+            mean_us: t.mean_ms * 1e3,
+            median_us: t.median_ms * 1e3,
+            p99_us: t.p99_ms * 1e3,
+            max_step_rad: acc.max_step,
+        }
+    }
+}
+
+#[derive(Default, Clone)]
+struct StreamAcc {
+    times: Vec<u64>,
+    reached: usize,
+    max_step: f64,
+}
+
+impl StreamAcc {
+    fn absorb(&mut self, other: &StreamAcc) {
+        self.times.extend_from_slice(&other.times);
+        self.reached += other.reached;
+        self.max_step = self.max_step.max(other.max_step);
+    }
+}
+
+/// Every run, over both arms and per arm.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct IkBenchReport {
     pub config: IkBenchConfig,
     pub global: IkStats,
     pub tracking: IkStats,
+    /// Streams followed by tracking IK with a global fallback (the driver's path before the
+    /// follower).
+    pub stream_tracking: StreamStats,
+    /// The same streams followed by the [`Follower`].
+    pub stream_follow: StreamStats,
     pub per_arm: BTreeMap<Arm, ArmStats>,
 }
 
@@ -112,6 +182,8 @@ pub struct IkBenchReport {
 pub struct ArmStats {
     pub global: IkStats,
     pub tracking: IkStats,
+    pub stream_tracking: StreamStats,
+    pub stream_follow: StreamStats,
 }
 
 #[derive(Default)]
@@ -135,12 +207,30 @@ pub fn run_ik_benchmark(
             reason: "must be finite and >= 0".into(),
         });
     }
+    for (name, v) in [("stream_dt", cfg.stream_dt), ("stream_joint_step", cfg.stream_joint_step)] {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(RobotError::InvalidParameter {
+                name: name.into(),
+                value: v,
+                reason: "must be a positive number".into(),
+            });
+        }
+    }
+    if cfg.stream_steps == 0 {
+        return Err(RobotError::InvalidParameter {
+            name: "stream_steps".into(),
+            value: 0.0,
+            reason: "must be at least 1".into(),
+        });
+    }
     let opts =
         IkOptions { tol_position: cfg.tol_position, tol_rotation: cfg.tol_rotation, ..IkOptions::default() };
-    let total = 2 * cfg.n * Arm::BOTH.len();
+    let streams = cfg.n / cfg.stream_steps;
+    let total = (2 * cfg.n + 2 * streams * cfg.stream_steps) * Arm::BOTH.len();
     let mut done = 0;
     let mut per_arm = BTreeMap::new();
     let (mut g_all, mut t_all) = (Acc::default(), Acc::default());
+    let (mut st_all, mut sf_all) = (StreamAcc::default(), StreamAcc::default());
     for (arm_index, arm) in Arm::BOTH.into_iter().enumerate() {
         let model = baxter.arm(arm);
         let (lo, hi) = (model.lower(), model.upper());
@@ -200,6 +290,19 @@ pub fn run_ik_benchmark(
             done += 1;
             progress(done, total);
         }
+        let (mut st, mut sf) = (StreamAcc::default(), StreamAcc::default());
+        let mut stream_rng = ChaCha8Rng::seed_from_u64(
+            cfg.seed.wrapping_mul(0xD1B5_4A32_D192_ED03).wrapping_add(arm_index as u64),
+        );
+        for _ in 0..streams {
+            let (q0, path) = stream(model, cfg, &mut stream_rng)?;
+            follow_by_tracking(model, &q0, &path, clock, &mut st)?;
+            follow_by_follower(model, cfg, &q0, &path, clock, &mut sf)?;
+            done += 2 * path.len();
+            progress(done, total);
+        }
+        st_all.absorb(&st);
+        sf_all.absorb(&sf);
         g_all.times.extend_from_slice(&g.times);
         g_all.solved += g.solved;
         g_all.attempts += g.attempts;
@@ -211,6 +314,8 @@ pub fn run_ik_benchmark(
             ArmStats {
                 global: IkStats::from_samples(&mut g.times, g.solved, g.attempts),
                 tracking: IkStats::from_samples(&mut t.times, t.solved, t.attempts),
+                stream_tracking: StreamStats::from_acc(&mut st),
+                stream_follow: StreamStats::from_acc(&mut sf),
             },
         );
     }
@@ -218,6 +323,108 @@ pub fn run_ik_benchmark(
         config: cfg.clone(),
         global: IkStats::from_samples(&mut g_all.times, g_all.solved, g_all.attempts),
         tracking: IkStats::from_samples(&mut t_all.times, t_all.solved, t_all.attempts),
+        stream_tracking: StreamStats::from_acc(&mut st_all),
+        stream_follow: StreamStats::from_acc(&mut sf_all),
         per_arm,
     })
+}
+
+/// The driver's tolerances and limit margin, used by both stream runs.
+const STREAM_TOL: f64 = 1e-8;
+const STREAM_MARGIN: f64 = 0.02;
+
+/// One stream: its start angles and the FK poses of a straight joint-space path from them.
+fn stream(
+    model: &crate::model::ArmModel,
+    cfg: &IkBenchConfig,
+    rng: &mut ChaCha8Rng,
+) -> Result<(JointVector, Vec<IkTarget>), RobotError> {
+    let (lo, hi) = (model.lower(), model.upper());
+    let q0: JointVector = std::array::from_fn(|i| rng.gen_range(lo[i] + 0.1..=hi[i] - 0.1));
+    let w = cfg.stream_joint_step;
+    let dq: JointVector = std::array::from_fn(|_| rng.gen_range(-w..=w));
+    let mut path = Vec::with_capacity(cfg.stream_steps);
+    for k in 1..=cfg.stream_steps {
+        let q: JointVector =
+            std::array::from_fn(|i| (q0[i] + dq[i] * k as f64).clamp(lo[i] + 0.05, hi[i] - 0.05));
+        path.push(IkTarget::Pose(model.fk(&q)?));
+    }
+    Ok((q0, path))
+}
+
+fn reaches(model: &crate::model::ArmModel, q: &JointVector, target: &IkTarget) -> Result<bool, RobotError> {
+    let IkTarget::Pose(goal) = target else { return Ok(false) };
+    let (dp, dr) = model.fk(q)?.distance(goal);
+    Ok(dp <= STREAM_TOL * (1.0 + 1e-6) && dr <= STREAM_TOL * (1.0 + 1e-3) && model.within_limits(q, 0.0))
+}
+
+fn max_abs_diff(a: &JointVector, b: &JointVector) -> f64 {
+    a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
+}
+
+/// The driver's per-command path before the follower: tracking IK from the previous solution,
+/// global IK (40 attempts, the closest of 8 extra solutions) when it fails.
+fn follow_by_tracking(
+    model: &crate::model::ArmModel,
+    q0: &JointVector,
+    path: &[IkTarget],
+    clock: &dyn Clock,
+    acc: &mut StreamAcc,
+) -> Result<(), RobotError> {
+    let io = IkOptions {
+        limit_margin: STREAM_MARGIN,
+        tol_position: STREAM_TOL,
+        tol_rotation: STREAM_TOL,
+        ..IkOptions::default()
+    };
+    let global = IkOptions { extra_attempts: 8, ..io.clone() };
+    let mut q = *q0;
+    for target in path {
+        let t0 = clock.now_ns();
+        let r = model
+            .ik_tracking(target, &q, &io)
+            .or_else(|_| model.ik_global(target, Some(&q), &mut AttemptBudget::new(40), &global));
+        acc.times.push(clock.now_ns().saturating_sub(t0));
+        let next = match r {
+            Ok(s) => s.q,
+            Err(RobotError::Unreachable { best_q, .. }) => best_q,
+            Err(e) => return Err(e),
+        };
+        if reaches(model, &next, target)? {
+            acc.reached += 1;
+        }
+        acc.max_step = acc.max_step.max(max_abs_diff(&next, &q));
+        q = next;
+    }
+    Ok(())
+}
+
+/// The same stream through the follower.
+fn follow_by_follower(
+    model: &crate::model::ArmModel,
+    cfg: &IkBenchConfig,
+    q0: &JointVector,
+    path: &[IkTarget],
+    clock: &dyn Clock,
+    acc: &mut StreamAcc,
+) -> Result<(), RobotError> {
+    let opts = FollowOptions {
+        limit_margin: STREAM_MARGIN,
+        tol_position: STREAM_TOL,
+        tol_rotation: STREAM_TOL,
+        ..FollowOptions::default()
+    };
+    let mut follower = Follower::new(model.clone(), opts)?;
+    let mut q = *q0;
+    for target in path {
+        let t0 = clock.now_ns();
+        let s = follower.follow(&q, target, cfg.stream_dt)?;
+        acc.times.push(clock.now_ns().saturating_sub(t0));
+        if s.outcome == FollowOutcome::Reached && reaches(model, &s.q, target)? {
+            acc.reached += 1;
+        }
+        acc.max_step = acc.max_step.max(s.step_rad);
+        q = s.q;
+    }
+    Ok(())
 }

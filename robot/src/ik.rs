@@ -38,7 +38,7 @@ use crate::arm::DOF;
 use crate::budget::Budget;
 use crate::error::{check_finite, RobotError};
 use crate::linalg::solve_normal;
-use crate::model::{ArmModel, Jacobian, JointVector};
+use crate::model::{ArmModel, FkFrames, Jacobian, JointVector};
 use crate::pose::{checked_unit, rotation_log, Pose};
 
 type Vec6 = SVector<f64, 6>;
@@ -54,7 +54,7 @@ pub enum IkTarget {
 
 impl IkTarget {
     /// Finite numbers, and a quaternion renormalised if close to unit, refused if not.
-    fn checked(&self) -> Result<IkTarget, RobotError> {
+    pub(crate) fn checked(&self) -> Result<IkTarget, RobotError> {
         match self {
             IkTarget::Pose(p) => {
                 check_finite("IK target position", p.position.as_slice())?;
@@ -160,57 +160,118 @@ pub struct IkSolution {
 
 /// Residual of one configuration.
 #[derive(Debug, Clone, Copy)]
-struct Residual {
-    e: Vec6,
-    cost: f64,
-    pos: f64,
-    rot: f64,
+pub(crate) struct Residual {
+    /// Weighted error: position (m), then `w_rot` × rotation vector (rad).
+    pub(crate) e: Vec6,
+    /// Squared norm of `e`.
+    pub(crate) cost: f64,
+    /// Position error (m).
+    pub(crate) pos: f64,
+    /// Rotation error (rad), unweighted.
+    pub(crate) rot: f64,
 }
 
 /// Outcome of one LM attempt.
 #[derive(Debug, Clone, Copy)]
-struct Attempt {
-    q: JointVector,
-    res: Residual,
-    converged: bool,
-    iterations: usize,
+pub(crate) struct Attempt {
+    pub(crate) q: JointVector,
+    pub(crate) res: Residual,
+    pub(crate) converged: bool,
+    pub(crate) iterations: usize,
 }
 
-struct Problem<'a> {
-    model: &'a ArmModel,
-    p_t: Vector3<f64>,
-    r_t: Option<Matrix3<f64>>,
-    tol_p: f64,
-    tol_r: f64,
-    lower: JointVector,
-    upper: JointVector,
+/// One IK problem: a target, tolerances, the box the joints must stay in and the weight of the
+/// rotation error against the position error.
+pub(crate) struct Problem<'a> {
+    pub(crate) model: &'a ArmModel,
+    pub(crate) p_t: Vector3<f64>,
+    pub(crate) r_t: Option<Matrix3<f64>>,
+    pub(crate) tol_p: f64,
+    pub(crate) tol_r: f64,
+    pub(crate) lower: JointVector,
+    pub(crate) upper: JointVector,
+    /// Metres per radian of rotation error in the cost (1 for the solve-to-tolerance modes,
+    /// where only the tolerances matter; it decides which pose is closest when none is reached).
+    pub(crate) w_rot: f64,
+    /// The LM damping an attempt starts from.
+    pub(crate) lambda0: f64,
 }
 
 impl Problem<'_> {
+    /// The target as position and optional rotation matrix, from a checked target.
+    pub(crate) fn target_parts(target: &IkTarget) -> (Vector3<f64>, Option<Matrix3<f64>>) {
+        match target {
+            IkTarget::Pose(p) => (p.position, Some(p.rotation_matrix())),
+            IkTarget::Position(p) => (*p, None),
+        }
+    }
+
+    /// Rows of the residual that count: 6 for a pose, 3 for a position.
     #[inline]
-    fn residual(&self, r: &Matrix3<f64>, p: &Vector3<f64>) -> Residual {
+    pub(crate) fn rows(&self) -> usize {
+        if self.r_t.is_some() {
+            6
+        } else {
+            3
+        }
+    }
+
+    #[inline]
+    pub(crate) fn residual(&self, r: &Matrix3<f64>, p: &Vector3<f64>) -> Residual {
         let ep = self.p_t - p;
         let er = match &self.r_t {
             Some(rt) => rotation_log(&(rt * r.transpose())),
             None => Vector3::zeros(),
         };
-        let e = Vec6::new(ep.x, ep.y, ep.z, er.x, er.y, er.z);
+        let w = self.w_rot;
+        let e = if w == 1.0 {
+            Vec6::new(ep.x, ep.y, ep.z, er.x, er.y, er.z)
+        } else {
+            Vec6::new(ep.x, ep.y, ep.z, w * er.x, w * er.y, w * er.z)
+        };
         let pos = ep.norm();
         let rot = er.norm();
         Residual { e, cost: e.norm_squared(), pos, rot }
     }
 
+    /// The Jacobian with its rotation rows weighted like the residual.
     #[inline]
-    fn converged(&self, r: &Residual) -> bool {
+    pub(crate) fn weighted(&self, mut jac: Jacobian) -> Jacobian {
+        if self.w_rot != 1.0 {
+            jac.fixed_rows_mut::<3>(3).scale_mut(self.w_rot);
+        }
+        jac
+    }
+
+    #[inline]
+    pub(crate) fn converged(&self, r: &Residual) -> bool {
         r.pos <= self.tol_p && r.rot <= self.tol_r
     }
 
-    /// One projected LM run from `q0`.
-    fn attempt(&self, q0: &JointVector, max_iterations: usize) -> Attempt {
-        let mut q = self.model.clamp(q0);
-        let mut frames = self.model.frames(&q);
+    /// One projected LM run from `q0`, given up early when it stalls (a restart does better).
+    pub(crate) fn attempt(&self, q0: &JointVector, max_iterations: usize) -> Attempt {
+        self.attempt_with(q0, None, max_iterations, true)
+    }
+
+    /// One projected LM run from `q0`; `frames0`, if given, are `q0`'s frames (`q0` within the
+    /// limits). With `give_up_on_stall` false it runs until no step lowers the cost (λ past 1e6)
+    /// or `max_iterations`, which locates a non-zero-residual minimum.
+    pub(crate) fn attempt_with(
+        &self,
+        q0: &JointVector,
+        frames0: Option<&FkFrames>,
+        max_iterations: usize,
+        give_up_on_stall: bool,
+    ) -> Attempt {
+        let (mut q, mut frames) = match frames0 {
+            Some(f) => (*q0, *f),
+            None => {
+                let q = self.model.clamp(q0);
+                (q, self.model.frames(&q))
+            }
+        };
         let mut res = self.residual(&frames.tip_r, &frames.tip_p);
-        let mut lambda = 1e-3;
+        let mut lambda = self.lambda0;
         let mut iterations = 0;
         // Cost a few iterations back, to notice a stall (a local minimum or a limit corner).
         let mut cost_window = [res.cost; 8];
@@ -219,7 +280,7 @@ impl Problem<'_> {
                 return Attempt { q, res, converged: true, iterations };
             }
             iterations += 1;
-            let jac = frames.jacobian();
+            let jac = self.weighted(frames.jacobian());
             let e: [f64; 6] = res.e.into();
             let mut accepted = false;
             // Inner loop: raise λ until a step lowers the cost.
@@ -252,7 +313,7 @@ impl Problem<'_> {
             let old = cost_window[slot];
             cost_window[slot] = res.cost;
             // Over the last 8 accepted steps the cost fell by less than 1 %: a local minimum.
-            if iterations >= cost_window.len() && res.cost > 0.99 * old {
+            if give_up_on_stall && iterations >= cost_window.len() && res.cost > 0.99 * old {
                 break;
             }
         }
@@ -262,14 +323,14 @@ impl Problem<'_> {
 
     /// The damped step with joints at a limit (and pushed outward) frozen.
     #[inline]
-    fn projected_step(
+    pub(crate) fn projected_step(
         &self,
         q: &JointVector,
         jac: &Jacobian,
         e: &[f64; 6],
         lambda: f64,
     ) -> Option<JointVector> {
-        let rows = if self.r_t.is_some() { 6 } else { 3 };
+        let rows = self.rows();
         let mut frozen = [false; DOF];
         for _pass in 0..3 {
             let dq = solve_normal(jac, e, rows, lambda, &frozen)?;
@@ -298,10 +359,7 @@ impl ArmModel {
     fn problem(&self, target: &IkTarget, opts: &IkOptions) -> Result<Problem<'_>, RobotError> {
         let target = target.checked()?;
         opts.check()?;
-        let (p_t, r_t) = match target {
-            IkTarget::Pose(p) => (p.position, Some(p.rotation_matrix())),
-            IkTarget::Position(p) => (p, None),
-        };
+        let (p_t, r_t) = Problem::target_parts(&target);
         Ok(Problem {
             model: self,
             p_t,
@@ -317,6 +375,8 @@ impl ArmModel {
                 let (lo, hi) = (self.lower()[i], self.upper()[i]);
                 (hi - opts.limit_margin).max(0.5 * (lo + hi))
             }),
+            w_rot: 1.0,
+            lambda0: 1e-3,
         })
     }
 

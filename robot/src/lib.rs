@@ -4,6 +4,8 @@
 //!   `k`, joint limits, speeds and efforts, fast FK and Jacobian cross-checked against `k`;
 //! - [`ik`]: inverse kinematics (tracking and global modes, full pose or position only, a
 //!   Rethink-style request);
+//! - [`follow`]: following a pose stream on the arm's IK branch (bounded steps, null-space motion
+//!   away from the limits, the closest reachable pose when a target is out of reach);
 //! - [`emulator`]: the joint-tracking emulator standing in for Baxter's joint controllers;
 //! - [`bench`]: the TRAC-IK benchmark protocol with an injected clock.
 //!
@@ -19,6 +21,7 @@ pub mod bench;
 pub mod budget;
 pub mod emulator;
 pub mod error;
+pub mod follow;
 pub mod ik;
 mod linalg;
 pub mod model;
@@ -28,6 +31,7 @@ pub use arm::{Arm, UnknownArm, DOF, JOINT_SUFFIXES};
 pub use budget::{AttemptBudget, Budget, Clock, ClockBudget};
 pub use emulator::{Emulator, EmulatorConfig, JointCommand, JointMode, JointState, TeachTarget};
 pub use error::RobotError;
+pub use follow::{FollowCounters, FollowOptions, FollowOutcome, FollowStep, Follower};
 pub use ik::{IkOptions, IkRequest, IkResponse, IkSolution, IkTarget, SeedMode, SeedUsed};
 pub use model::{ArmModel, Baxter, Jacobian, JointSpec, JointVector};
 pub use nalgebra;

@@ -24,10 +24,18 @@ fn reduced_protocol_meets_the_solve_rate_targets_and_is_reproducible() {
     let cfg = IkBenchConfig { n: 500, seed: 3, ..IkBenchConfig::default() };
     let mut calls = 0;
     let r = run_ik_benchmark(&b, &cfg, &Fake(Cell::new(0)), &mut |_, _| calls += 1).unwrap();
-    assert_eq!(calls, 2000);
+    // One call per global and tracking target, one per stream (25 streams of 20 per arm).
+    assert_eq!(calls, 2000 + 50);
     assert_eq!(r.global.n, 1000);
     assert!(r.global.solve_rate >= 0.9962, "global solve rate {}", r.global.solve_rate);
     assert!(r.tracking.solve_rate >= 0.999, "tracking solve rate {}", r.tracking.solve_rate);
+    // Streams: both followers see the same 1000 commands; the follower never moves a joint
+    // faster than the wrist's 4 rad/s and reaches nearly every command to 1e-8 (the rest are
+    // commands its joint speed limits do not allow, caught up a few commands later).
+    assert_eq!((r.stream_tracking.commands, r.stream_follow.commands), (1000, 1000));
+    assert!(r.stream_tracking.reach_rate >= 0.999, "{:?}", r.stream_tracking);
+    assert!(r.stream_follow.reach_rate >= 0.99, "{:?}", r.stream_follow);
+    assert!(r.stream_follow.max_step_rad <= 0.04 + 1e-12, "{:?}", r.stream_follow);
     assert_eq!(r.per_arm.len(), 2);
     let again = run_ik_benchmark(&b, &cfg, &Fake(Cell::new(0)), &mut |_, _| {}).unwrap();
     assert_eq!(r, again);

@@ -8,7 +8,7 @@ pub enum BenchCommand {
     Lasa(super::bench_lasa::LasaArgs),
     /// The synthetic orientation benchmark of the paper's Sect. 5.2 (CDSP vs orientation DMP).
     Orientation(super::bench_orientation::OrientationArgs),
-    /// The TRAC-IK protocol on both Baxter arms, plus a tracking run.
+    /// The TRAC-IK protocol on both Baxter arms, plus a tracking run and a pose-stream run.
     Ik(super::bench_ik::IkArgs),
 }
 

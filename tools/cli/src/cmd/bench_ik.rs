@@ -1,8 +1,11 @@
-//! `cdsp bench ik`: the TRAC-IK protocol on both Baxter arms plus a tracking run.
+//! `cdsp bench ik`: the TRAC-IK protocol on both Baxter arms plus a tracking run and a stream run
+//! (time per command while following pose streams: tracking IK with a global fallback, as the
+//! driver did, against the `robot::Follower`).
 //!
 //! The protocol itself is `robot::bench::run_ik_benchmark` (pure, clock injected); this module
 //! supplies the clock, the progress bar and the output files:
-//! `DIR/ik.json` (`{"global": {n, solve_rate, mean_ms, median_ms, p99_ms, …}, "tracking": {…}, …}`)
+//! `DIR/ik.json` (`{"global": {n, solve_rate, mean_ms, median_ms, p99_ms, …}, "tracking": {…},
+//! "stream_tracking": {commands, reach_rate, median_us, …}, "stream_follow": {…}, …}`)
 //! and `DIR/ik.md` (the figures beside TRAC-IK's and KDL's published ones).
 //!
 //! ```text
@@ -15,7 +18,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::Context;
-use robot::bench::{run_ik_benchmark, IkBenchConfig, IkBenchReport, IkStats};
+use robot::bench::{run_ik_benchmark, IkBenchConfig, IkBenchReport, IkStats, StreamStats};
 use robot::{Baxter, Clock};
 
 #[derive(clap::Args)]
@@ -80,6 +83,18 @@ fn stats_json(s: &IkStats) -> serde_json::Value {
     })
 }
 
+fn stream_json(s: &StreamStats) -> serde_json::Value {
+    serde_json::json!({
+        "commands": s.commands,
+        "reached": s.reached,
+        "reach_rate": s.reach_rate,
+        "mean_us": s.mean_us,
+        "median_us": s.median_us,
+        "p99_us": s.p99_us,
+        "max_step_rad": s.max_step_rad,
+    })
+}
+
 fn markdown(r: &IkBenchReport, clock: &str, command: &str) -> String {
     let mut md = String::new();
     let _ = writeln!(md, "# IK benchmark (Baxter, TRAC-IK protocol)\n");
@@ -127,6 +142,37 @@ fn markdown(r: &IkBenchReport, clock: &str, command: &str) -> String {
     for (arm, a) in &r.per_arm {
         row(&mut md, &format!("tracking, {arm} arm"), &a.tracking);
     }
+    let _ = writeln!(
+        md,
+        "\nStream run (time per command while following): {} streams of {} commands per arm, each the FK \
+         poses of a straight joint path (every joint moving up to ±{} rad per {} s command), tolerance \
+         1e-8 m / 1e-8 rad, limit margin 0.02 rad; a command counts as reached when FK confirms it:\n",
+        r.config.n / r.config.stream_steps,
+        r.config.stream_steps,
+        r.config.stream_joint_step,
+        r.config.stream_dt
+    );
+    let _ = writeln!(md, "| per command | reached | mean | median | p99 | largest joint step |");
+    let _ = writeln!(md, "|---|---|---|---|---|---|");
+    let srow = |md: &mut String, name: &str, s: &StreamStats| {
+        let _ = writeln!(
+            md,
+            "| {name} | {:.2} % ({}/{}) | {:.2} µs | {:.2} µs | {:.2} µs | {:.4} rad |",
+            100.0 * s.reach_rate,
+            s.reached,
+            s.commands,
+            s.mean_us,
+            s.median_us,
+            s.p99_us,
+            s.max_step_rad
+        );
+    };
+    srow(&mut md, "tracking IK + global fallback (the driver before)", &r.stream_tracking);
+    srow(&mut md, "**follower** (`robot::Follower`)", &r.stream_follow);
+    for (arm, a) in &r.per_arm {
+        srow(&mut md, &format!("tracking IK + global fallback, {arm} arm"), &a.stream_tracking);
+        srow(&mut md, &format!("follower, {arm} arm"), &a.stream_follow);
+    }
     let _ = writeln!(md, "\nThe published figures were measured by their authors on their own machine.");
     md
 }
@@ -144,16 +190,16 @@ pub fn run(a: IkArgs) -> anyhow::Result<()> {
         budget_ns: (a.budget_ms * 1e6) as u64,
         ..IkBenchConfig::default()
     };
-    let total = (4 * a.n) as u64;
-    let pb = indicatif::ProgressBar::new(total);
+    let pb = indicatif::ProgressBar::new((4 * a.n) as u64);
     pb.set_style(
         indicatif::ProgressStyle::with_template(
             "IK bench {bar:40} {pos}/{len} solves ({elapsed}, eta {eta})",
         )
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
-    let mut progress = |done: usize, _total: usize| {
+    let mut progress = |done: usize, total: usize| {
         if done % 256 == 0 {
+            pb.set_length(total as u64);
             pb.set_position(done as u64);
         }
     };
@@ -169,17 +215,26 @@ pub fn run(a: IkArgs) -> anyhow::Result<()> {
     for (arm, s) in &report.per_arm {
         per_arm.insert(
             arm.to_string(),
-            serde_json::json!({"global": stats_json(&s.global), "tracking": stats_json(&s.tracking)}),
+            serde_json::json!({
+                "global": stats_json(&s.global),
+                "tracking": stats_json(&s.tracking),
+                "stream_tracking": stream_json(&s.stream_tracking),
+                "stream_follow": stream_json(&s.stream_follow),
+            }),
         );
     }
     let json = serde_json::json!({
         "global": stats_json(&report.global),
         "tracking": stats_json(&report.tracking),
+        "stream_tracking": stream_json(&report.stream_tracking),
+        "stream_follow": stream_json(&report.stream_follow),
         "per_arm": per_arm,
         "config": {
             "n_per_arm": cfg.n, "seed": cfg.seed, "budget_ms": a.budget_ms, "clock": a.clock,
             "tracking_perturbation_rad": cfg.tracking_perturbation,
             "tol_position_m": cfg.tol_position, "tol_rotation_rad": cfg.tol_rotation,
+            "stream_steps": cfg.stream_steps, "stream_dt_s": cfg.stream_dt,
+            "stream_joint_step_rad": cfg.stream_joint_step,
         },
         "published": {
             "trac_ik": {"solve_rate": 0.9962, "mean_ms": 0.43},
@@ -207,6 +262,16 @@ pub fn run(a: IkArgs) -> anyhow::Result<()> {
         report.global.p99_ms,
         100.0 * report.tracking.solve_rate,
         report.tracking.median_ms
+    )?;
+    writeln!(
+        out,
+        "per command along streams: tracking IK + global fallback {:.2} % reached, median {:.2} µs, largest step {:.4} rad | follower {:.2} % reached, median {:.2} µs, largest step {:.4} rad",
+        100.0 * report.stream_tracking.reach_rate,
+        report.stream_tracking.median_us,
+        report.stream_tracking.max_step_rad,
+        100.0 * report.stream_follow.reach_rate,
+        report.stream_follow.median_us,
+        report.stream_follow.max_step_rad
     )?;
     writeln!(out, "wrote {} and {}", json_path.display(), md_path.display())?;
     Ok(())
