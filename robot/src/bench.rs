@@ -131,6 +131,10 @@ pub struct StreamStats {
     pub p99_us: f64,
     /// Largest joint motion of one command over all streams (rad).
     pub max_step_rad: f64,
+    /// Largest remaining position error of a command (m).
+    pub max_pos_err_m: f64,
+    /// Largest remaining rotation error of a command (rad).
+    pub max_rot_err_rad: f64,
 }
 
 impl StreamStats {
@@ -144,6 +148,8 @@ impl StreamStats {
             median_us: t.median_ms * 1e3,
             p99_us: t.p99_ms * 1e3,
             max_step_rad: acc.max_step,
+            max_pos_err_m: acc.max_pos_err,
+            max_rot_err_rad: acc.max_rot_err,
         }
     }
 }
@@ -153,6 +159,8 @@ struct StreamAcc {
     times: Vec<u64>,
     reached: usize,
     max_step: f64,
+    max_pos_err: f64,
+    max_rot_err: f64,
 }
 
 impl StreamAcc {
@@ -160,6 +168,32 @@ impl StreamAcc {
         self.times.extend_from_slice(&other.times);
         self.reached += other.reached;
         self.max_step = self.max_step.max(other.max_step);
+        self.max_pos_err = self.max_pos_err.max(other.max_pos_err);
+        self.max_rot_err = self.max_rot_err.max(other.max_rot_err);
+    }
+
+    /// Books one command's answer `q` (from `from`) for `target`.
+    fn record(
+        &mut self,
+        model: &crate::model::ArmModel,
+        from: &JointVector,
+        q: &JointVector,
+        target: &IkTarget,
+        claimed: bool,
+    ) -> Result<(), RobotError> {
+        let IkTarget::Pose(goal) = target else { return Ok(()) };
+        let (dp, dr) = model.fk(q)?.distance(goal);
+        if claimed
+            && dp <= STREAM_TOL * (1.0 + 1e-6)
+            && dr <= STREAM_TOL * (1.0 + 1e-3)
+            && model.within_limits(q, 0.0)
+        {
+            self.reached += 1;
+        }
+        self.max_step = self.max_step.max(max_abs_diff(q, from));
+        self.max_pos_err = self.max_pos_err.max(dp);
+        self.max_rot_err = self.max_rot_err.max(dr);
+        Ok(())
     }
 }
 
@@ -352,12 +386,6 @@ fn stream(
     Ok((q0, path))
 }
 
-fn reaches(model: &crate::model::ArmModel, q: &JointVector, target: &IkTarget) -> Result<bool, RobotError> {
-    let IkTarget::Pose(goal) = target else { return Ok(false) };
-    let (dp, dr) = model.fk(q)?.distance(goal);
-    Ok(dp <= STREAM_TOL * (1.0 + 1e-6) && dr <= STREAM_TOL * (1.0 + 1e-3) && model.within_limits(q, 0.0))
-}
-
 fn max_abs_diff(a: &JointVector, b: &JointVector) -> f64 {
     a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
 }
@@ -385,15 +413,12 @@ fn follow_by_tracking(
             .ik_tracking(target, &q, &io)
             .or_else(|_| model.ik_global(target, Some(&q), &mut AttemptBudget::new(40), &global));
         acc.times.push(clock.now_ns().saturating_sub(t0));
-        let next = match r {
-            Ok(s) => s.q,
-            Err(RobotError::Unreachable { best_q, .. }) => best_q,
+        let (next, claimed) = match r {
+            Ok(s) => (s.q, true),
+            Err(RobotError::Unreachable { best_q, .. }) => (best_q, false),
             Err(e) => return Err(e),
         };
-        if reaches(model, &next, target)? {
-            acc.reached += 1;
-        }
-        acc.max_step = acc.max_step.max(max_abs_diff(&next, &q));
+        acc.record(model, &q, &next, target, claimed)?;
         q = next;
     }
     Ok(())
@@ -420,10 +445,7 @@ fn follow_by_follower(
         let t0 = clock.now_ns();
         let s = follower.follow(&q, target, cfg.stream_dt)?;
         acc.times.push(clock.now_ns().saturating_sub(t0));
-        if s.outcome == FollowOutcome::Reached && reaches(model, &s.q, target)? {
-            acc.reached += 1;
-        }
-        acc.max_step = acc.max_step.max(s.step_rad);
+        acc.record(model, &q, &s.q, target, s.outcome == FollowOutcome::Reached)?;
         q = s.q;
     }
     Ok(())

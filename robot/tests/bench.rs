@@ -30,12 +30,17 @@ fn reduced_protocol_meets_the_solve_rate_targets_and_is_reproducible() {
     assert!(r.global.solve_rate >= 0.9962, "global solve rate {}", r.global.solve_rate);
     assert!(r.tracking.solve_rate >= 0.999, "tracking solve rate {}", r.tracking.solve_rate);
     // Streams: both followers see the same 1000 commands; the follower never moves a joint
-    // faster than the wrist's 4 rad/s and reaches nearly every command to 1e-8 (the rest are
-    // commands its joint speed limits do not allow, caught up a few commands later).
+    // faster than the wrist's 4 rad/s and reaches nearly every command to 1e-8. The few it does
+    // not reach are held back by a joint speed or limit for a command or two, by less than 1 mm.
     assert_eq!((r.stream_tracking.commands, r.stream_follow.commands), (1000, 1000));
     assert!(r.stream_tracking.reach_rate >= 0.999, "{:?}", r.stream_tracking);
     assert!(r.stream_follow.reach_rate >= 0.99, "{:?}", r.stream_follow);
     assert!(r.stream_follow.max_step_rad <= 0.04 + 1e-12, "{:?}", r.stream_follow);
+    assert!(
+        r.stream_follow.max_pos_err_m < 1e-3 && r.stream_follow.max_rot_err_rad < 1e-2,
+        "{:?}",
+        r.stream_follow
+    );
     assert_eq!(r.per_arm.len(), 2);
     let again = run_ik_benchmark(&b, &cfg, &Fake(Cell::new(0)), &mut |_, _| {}).unwrap();
     assert_eq!(r, again);

@@ -92,6 +92,8 @@ fn stream_json(s: &StreamStats) -> serde_json::Value {
         "median_us": s.median_us,
         "p99_us": s.p99_us,
         "max_step_rad": s.max_step_rad,
+        "max_pos_err_m": s.max_pos_err_m,
+        "max_rot_err_rad": s.max_rot_err_rad,
     })
 }
 
@@ -152,19 +154,24 @@ fn markdown(r: &IkBenchReport, clock: &str, command: &str) -> String {
         r.config.stream_joint_step,
         r.config.stream_dt
     );
-    let _ = writeln!(md, "| per command | reached | mean | median | p99 | largest joint step |");
-    let _ = writeln!(md, "|---|---|---|---|---|---|");
+    let _ = writeln!(
+        md,
+        "| per command | reached | mean | median | p99 | largest joint step | largest residual |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|");
     let srow = |md: &mut String, name: &str, s: &StreamStats| {
         let _ = writeln!(
             md,
-            "| {name} | {:.2} % ({}/{}) | {:.2} µs | {:.2} µs | {:.2} µs | {:.4} rad |",
+            "| {name} | {:.2} % ({}/{}) | {:.2} µs | {:.2} µs | {:.2} µs | {:.4} rad | {:.2e} m / {:.2e} rad |",
             100.0 * s.reach_rate,
             s.reached,
             s.commands,
             s.mean_us,
             s.median_us,
             s.p99_us,
-            s.max_step_rad
+            s.max_step_rad,
+            s.max_pos_err_m,
+            s.max_rot_err_rad
         );
     };
     srow(&mut md, "tracking IK + global fallback (the driver before)", &r.stream_tracking);
