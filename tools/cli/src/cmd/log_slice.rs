@@ -20,10 +20,10 @@ use std::path::PathBuf;
 
 /// Whether the events on `channel` from before a slice's window are carried into it: what a
 /// reader of the window needs from earlier in the session. The session's descriptions (type
-/// definitions, node configurations: channels named `*_TYPES`, `*_CONFIG`) and the state a node
-/// replaying the window needs (the models the generator drives with).
+/// definitions on `CDSP_TYPE_CATALOG`, node configurations: channels named `*_TYPES`, `*_CONFIG`)
+/// and the state a node replaying the window needs (the models the generator drives with).
 pub fn carried_over(channel: &str) -> bool {
-    const STATE: &[&str] = &[ch::POSE_MODEL];
+    const STATE: &[&str] = &[ch::POSE_MODEL, lcmtypes::catalog::CHANNEL];
     STATE.contains(&channel) || channel.ends_with("_TYPES") || channel.ends_with("_CONFIG")
 }
 
