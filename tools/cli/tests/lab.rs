@@ -122,7 +122,7 @@ fn reduced_lab_session_is_deterministic_and_succeeds() {
     for log in ["session.lcmlog", "session.recorded.lcmlog"] {
         let events = EventLog::open(a.join(log)).unwrap().read_all().unwrap();
         let first =
-            events.iter().position(|e| !matches!(e.channel.as_str(), "LAB_LOGGER_PROBE" | "LCM_SELF_TEST"));
+            events.iter().position(|e| !matches!(e.channel.as_str(), "LCM_LOGGER_PROBE" | "LCM_SELF_TEST"));
         let cat = &events[first.unwrap()];
         assert_eq!(cat.channel, lcmtypes::catalog::CHANNEL, "{log}: the first event is not the type catalog");
         assert_eq!(cat.data, lcmtypes::catalog::this_build_bytes(0), "{log}");
