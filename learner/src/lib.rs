@@ -12,6 +12,7 @@ mod dim;
 pub mod gmm;
 pub mod lasa;
 pub mod metrics;
+pub mod model_file;
 pub mod plot;
 pub mod position;
 pub mod refine;

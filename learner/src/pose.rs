@@ -21,12 +21,12 @@
 
 use crate::demo::{preprocess, RawDemo};
 use crate::error::{LearnerError, Result};
+use crate::model_file::{self, Envelope};
 use crate::orientation::{self, OrientationModel, OrientationOptions};
 use crate::orientation_demo::OrientationDemo;
 use crate::position::{self, Certificate, PositionModel, VelocityField};
 use crate::quat::{self, Quat};
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 use std::path::Path;
 
 /// Format tag of a pose model file.
@@ -143,19 +143,16 @@ pub fn train(demos: &[PoseDemo], opts: &PoseOptions) -> Result<PoseFit> {
     })
 }
 
+const FILE: Envelope = Envelope { format: FORMAT, newest: VERSION, noun: "pose model" };
+
 #[derive(Serialize)]
 struct BodyRef<'a> {
-    format: &'a str,
-    version: u32,
     model: &'a PoseModel,
 }
 
 #[derive(Serialize, Deserialize)]
-struct FileRepr {
-    format: String,
-    version: u32,
+struct Body {
     model: PoseModel,
-    sha256: String,
 }
 
 impl PoseModel {
@@ -181,51 +178,25 @@ impl PoseModel {
 
     /// sha256 (hex) over the canonical (compact JSON) serialisation of the model.
     pub fn content_hash(&self) -> String {
-        let bytes =
-            serde_json::to_vec(&BodyRef { format: FORMAT, version: self.file_version(), model: self })
-                .expect("model serialises");
-        hex::encode(Sha256::digest(&bytes))
+        FILE.content_hash(self.file_version(), &BodyRef { model: self })
     }
 
     /// The model file's text.
     pub fn to_json(&self) -> String {
-        let f = FileRepr {
-            format: FORMAT.into(),
-            version: self.file_version(),
-            model: self.clone(),
-            sha256: self.content_hash(),
-        };
-        serde_json::to_string_pretty(&f).expect("model serialises")
+        FILE.to_json(self.file_version(), &BodyRef { model: self })
     }
 
     /// Parse a model file (format, version, content hash and certificates checked).
     pub fn from_json(name: &str, text: &str) -> Result<Self> {
         let bf = |w: String| LearnerError::BadFile { path: name.into(), what: w };
-        let v: serde_json::Value = serde_json::from_str(text).map_err(|e| bf(format!("not JSON: {e}")))?;
-        if v.get("format").and_then(|f| f.as_str()) != Some(FORMAT) {
-            return Err(bf(format!("not a {FORMAT} file")));
-        }
-        let ver = v.get("version").and_then(|f| f.as_u64()).unwrap_or(0);
-        if ver == 0 || ver > VERSION as u64 {
-            return Err(bf(format!(
-                "version {ver} is not supported (this build reads versions 1 to {VERSION})"
-            )));
-        }
-        let f: FileRepr = serde_json::from_value(v).map_err(|e| bf(format!("malformed pose model: {e}")))?;
-        let mut model = f.model;
-        if ver != model.file_version() as u64 {
-            return Err(bf(format!(
-                "version {ver} does not match the content (a version {} model)",
-                model.file_version()
-            )));
-        }
-        let h = model.content_hash();
-        if h != f.sha256 {
-            return Err(bf(format!(
-                "content hash mismatch (file says {}, content is {h}): edited or corrupt",
-                f.sha256
-            )));
-        }
+        let body: Body = FILE.from_json(name, text, |ver, b: &Body| {
+            let needed = b.model.file_version();
+            if ver != needed {
+                return Err(format!("version {ver} does not match the content (a version {needed} model)"));
+            }
+            Ok(())
+        })?;
+        let mut model = body.model;
         model.position.rebuild().map_err(|e| bf(e.to_string()))?;
         model.orientation.rebuild().map_err(|e| bf(e.to_string()))?;
         if !model.certified() {
@@ -236,15 +207,12 @@ impl PoseModel {
 
     /// Write the model file.
     pub fn save(&self, path: &Path) -> Result<()> {
-        std::fs::write(path, self.to_json())
-            .map_err(|e| LearnerError::Io { path: path.display().to_string(), source: e })
+        model_file::write(path, &self.to_json())
     }
 
     /// Read and verify a model file.
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| LearnerError::Io { path: path.display().to_string(), source: e })?;
-        Self::from_json(&path.display().to_string(), &text)
+        Self::from_json(&path.display().to_string(), &model_file::read(path)?)
     }
 
     /// Roll out from `start` (at rest) to `goal` with step `dt` for `duration` s (Algorithm 1

@@ -1,0 +1,129 @@
+//! The hashed, versioned envelope every model file of the learner is written in (position
+//! models, [`crate::position::save`]; pose models, [`crate::pose::PoseModel::save`]):
+//!
+//! ```text
+//! { "format": "<tag>", "version": <n>, <the body's fields>, "sha256": "<hex>" }
+//! ```
+//!
+//! `sha256` is taken over the compact JSON of everything before it (format, version and body,
+//! in that order), so a reader detects any edit or corruption of the content. A reader accepts
+//! versions 1 to the newest it knows; the format decides which version a body needs (a file is
+//! written with the lowest version that holds it, so older readers keep reading what they can,
+//! and refuse what they would misread).
+//!
+//! ```
+//! use learner::model_file::Envelope;
+//! #[derive(serde::Serialize, serde::Deserialize)]
+//! struct Body {
+//!     gain: f64,
+//! }
+//! const GAINS: Envelope = Envelope { format: "example.gain", newest: 1, noun: "gain" };
+//! let text = GAINS.to_json(1, &Body { gain: 0.5 });
+//! let back: Body = GAINS.from_json("mem", &text, |_, _| Ok(())).unwrap();
+//! assert_eq!(back.gain, 0.5);
+//! let edited = text.replace("0.5", "0.6");
+//! assert!(GAINS.from_json::<Body>("mem", &edited, |_, _| Ok(())).is_err());
+//! ```
+
+use crate::error::{LearnerError, Result};
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use std::path::Path;
+
+/// One model-file format: its tag and the newest version this build reads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Envelope {
+    /// The `format` tag.
+    pub format: &'static str,
+    /// The newest version this build reads (and the newest it writes).
+    pub newest: u32,
+    /// What the body is called in messages ("model", "pose model").
+    pub noun: &'static str,
+}
+
+/// What the hash covers: the file without its `sha256`.
+#[derive(Serialize)]
+struct Hashed<'a, B> {
+    format: &'a str,
+    version: u32,
+    #[serde(flatten)]
+    body: &'a B,
+}
+
+#[derive(Serialize)]
+struct Sealed<'a, B> {
+    format: &'a str,
+    version: u32,
+    #[serde(flatten)]
+    body: &'a B,
+    sha256: String,
+}
+
+#[derive(Deserialize)]
+struct Opened<B> {
+    version: u32,
+    #[serde(flatten)]
+    body: B,
+    sha256: String,
+}
+
+impl Envelope {
+    /// sha256 (hex) of the compact JSON of `{format, version, body…}`.
+    pub fn content_hash<B: Serialize>(&self, version: u32, body: &B) -> String {
+        let bytes = serde_json::to_vec(&Hashed { format: self.format, version, body })
+            .expect("model bodies serialise");
+        hex::encode(Sha256::digest(&bytes))
+    }
+
+    /// The file's text (pretty JSON) for `body` written as `version`.
+    pub fn to_json<B: Serialize>(&self, version: u32, body: &B) -> String {
+        let sealed = Sealed { format: self.format, version, body, sha256: self.content_hash(version, body) };
+        serde_json::to_string_pretty(&sealed).expect("model bodies serialise")
+    }
+
+    /// Parse a file's text: format tag, supported version, shape of the body, then
+    /// `check(version, &body)` (the format's own rule of which version holds which content), then
+    /// the content hash. `name` (a path, or any label) is used in errors.
+    pub fn from_json<B: Serialize + DeserializeOwned>(
+        &self,
+        name: &str,
+        text: &str,
+        check: impl FnOnce(u32, &B) -> std::result::Result<(), String>,
+    ) -> Result<B> {
+        let bf = |w: String| LearnerError::BadFile { path: name.into(), what: w };
+        let v: serde_json::Value = serde_json::from_str(text).map_err(|e| bf(format!("not JSON: {e}")))?;
+        if v.get("format").and_then(|f| f.as_str()) != Some(self.format) {
+            return Err(bf(format!("not a {} file", self.format)));
+        }
+        let ver = v.get("version").and_then(|f| f.as_u64()).unwrap_or(0);
+        if ver == 0 || ver > self.newest as u64 {
+            return Err(bf(format!(
+                "version {ver} is not supported (this build reads versions 1 to {})",
+                self.newest
+            )));
+        }
+        let f: Opened<B> =
+            serde_json::from_value(v).map_err(|e| bf(format!("malformed {}: {e}", self.noun)))?;
+        check(f.version, &f.body).map_err(bf)?;
+        let h = self.content_hash(f.version, &f.body);
+        if h != f.sha256 {
+            return Err(bf(format!(
+                "content hash mismatch (file says {}, content is {h}): edited or corrupt",
+                f.sha256
+            )));
+        }
+        Ok(f.body)
+    }
+}
+
+/// Write a model file's text.
+pub fn write(path: &Path, text: &str) -> Result<()> {
+    std::fs::write(path, text).map_err(|e| LearnerError::Io { path: path.display().to_string(), source: e })
+}
+
+/// Read a model file's text.
+pub fn read(path: &Path) -> Result<String> {
+    std::fs::read_to_string(path)
+        .map_err(|e| LearnerError::Io { path: path.display().to_string(), source: e })
+}
