@@ -1,0 +1,119 @@
+//! Settings of the orientation learner ([`OrientationOptions`]) and of the rollout part of
+//! its certificate ([`CertificateOptions`]), with their validation.
+//!
+//! ```
+//! use learner::orientation::OrientationOptions;
+//! let o = OrientationOptions { k: 5, refine_iterations: 0, ..OrientationOptions::default() };
+//! assert!(o.kappa < 0.75 && o.certificate.starts == 48);
+//! ```
+
+use crate::error::{LearnerError, Result};
+use serde::{Deserialize, Serialize};
+
+/// Settings of [`train`](super::train).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct OrientationOptions {
+    /// Number of Gaussians `K_o` (the paper's Sect. 5.2 uses 9).
+    pub k: usize,
+    /// EM restarts (k-means++ starts).
+    pub em_restarts: usize,
+    /// EM iteration limit.
+    pub em_max_iter: usize,
+    /// EM sees every `em_stride`-th sample (the fit and refinement see all of them).
+    pub em_stride: usize,
+    /// EM covariance regularisation (relative to each dimension's variance).
+    pub em_reg: f64,
+    /// Seed of every random choice (EM, certificate starts).
+    pub seed: u64,
+    /// Margin `ε` of `S_k ⪯ −εI`, in scaled units.
+    pub epsilon: f64,
+    /// `κ < 3/4` of the positivity condition (sets the certified basin, see module docs).
+    pub kappa: f64,
+    /// Alternations between the `A`-step and the metric step.
+    pub alternations: usize,
+    /// Ridge toward a nominal isotropic model, relative to the data term (directions of `z`
+    /// the demos never visit are otherwise undetermined).
+    pub prox: f64,
+    /// Gauss–Newton iterations refining the `A_k` on the reproduction error of the demos
+    /// (0 = the paper's Eq. 44 fit only). Every iterate satisfies the same LMIs.
+    pub refine_iterations: usize,
+    /// Enforce the contraction LMIs (always, except in ablation studies: without them the
+    /// fit is plain least squares and the certificate usually fails).
+    pub lmi: bool,
+    /// Certificate rollouts.
+    pub certificate: CertificateOptions,
+}
+
+impl Default for OrientationOptions {
+    fn default() -> Self {
+        OrientationOptions {
+            k: 9,
+            em_restarts: 1,
+            em_max_iter: 60,
+            em_stride: 2,
+            em_reg: 1e-4,
+            seed: 7,
+            epsilon: 1e-3,
+            kappa: 0.7,
+            alternations: 2,
+            prox: 1e-6,
+            lmi: true,
+            refine_iterations: 3,
+            certificate: CertificateOptions::default(),
+        }
+    }
+}
+
+/// Settings of the rollout part of the certificate.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CertificateOptions {
+    /// Random starts (a quarter of them with errors between 170° and 179.9°).
+    pub starts: usize,
+    /// Largest initial error, degrees (< 180: at exactly 180° the goal's sign is ambiguous).
+    pub max_angle_deg: f64,
+    /// Initial angular velocities uniform in a ball of this radius × the demos' peak speed.
+    pub omega_scale: f64,
+    /// Horizon, in units of the mean demo duration.
+    pub horizon: f64,
+    /// Converged when the rotation angle to the goal is below this (rad) and
+    /// `‖ω‖ τ` below it too.
+    pub tol_rad: f64,
+}
+
+impl Default for CertificateOptions {
+    fn default() -> Self {
+        CertificateOptions {
+            starts: 48,
+            max_angle_deg: 179.9,
+            omega_scale: 1.0,
+            horizon: 60.0,
+            tol_rad: 1e-3,
+        }
+    }
+}
+
+/// Refuse settings the learner or its certificate cannot work with.
+pub(super) fn check_options(o: &OrientationOptions) -> Result<()> {
+    let bad = |what: String| Err(LearnerError::InvalidSetting { what });
+    if o.k == 0 {
+        return bad("orientation: k must be at least 1".into());
+    }
+    if !(o.kappa > 0.0 && o.kappa < 0.75) {
+        return bad(format!(
+            "orientation: kappa = {} must be in (0, 0.75) for 180° starts to be certified",
+            o.kappa
+        ));
+    }
+    if !(o.epsilon > 0.0 && o.epsilon.is_finite()) {
+        return bad(format!("orientation: epsilon = {} must be positive", o.epsilon));
+    }
+    if !(o.prox >= 0.0) {
+        return bad(format!("orientation: prox = {} must be >= 0", o.prox));
+    }
+    if o.certificate.starts == 0
+        || !(o.certificate.max_angle_deg > 0.0 && o.certificate.max_angle_deg < 180.0)
+    {
+        return bad("orientation certificate: need starts >= 1 and 0 < max_angle_deg < 180".into());
+    }
+    Ok(())
+}
