@@ -2,9 +2,14 @@
 
 use learner::pose::{train, Pose, PoseDemo, PoseModel, PoseOptions};
 use learner::quat::{self, Quat};
-use learner::synthetic::min_jerk;
 use learner::LearnerError;
 use nalgebra::Vector3;
+
+/// The minimum-jerk polynomial `10τ³ − 15τ⁴ + 6τ⁵` on `τ ∈ [0, 1]`.
+fn min_jerk(tau: f64) -> f64 {
+    let t = tau.clamp(0.0, 1.0);
+    t * t * t * (10.0 + t * (-15.0 + 6.0 * t))
+}
 
 fn demo(name: &str, p0: [f64; 3], q0: Quat, goal: &Pose) -> PoseDemo {
     let n = 301;

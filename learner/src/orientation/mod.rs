@@ -59,8 +59,14 @@
 //!
 //! ```no_run
 //! use learner::orientation::{train, OrientationOptions};
-//! use learner::synthetic::{generate, SyntheticConfig};
-//! let demo = generate(&SyntheticConfig { n: 1, ..Default::default() }).unwrap().remove(0);
+//! use learner::orientation_demo::OrientationDemo;
+//! use learner::quat;
+//! use nalgebra::Vector3;
+//! // a minimum-jerk turn of 1.2 rad about z in 1 s
+//! let times: Vec<f64> = (0..201).map(|i| i as f64 * 0.005).collect();
+//! let s = |t: f64| t * t * t * (10.0 + t * (-15.0 + 6.0 * t));
+//! let qs: Vec<_> = times.iter().map(|&t| quat::exp(&Vector3::new(0.0, 0.0, 0.6 * s(t)))).collect();
+//! let (demo, _warnings) = OrientationDemo::from_quaternions("turn", &times, &qs).unwrap();
 //! let model = train(std::slice::from_ref(&demo), &OrientationOptions::default()).unwrap();
 //! assert!(model.certificate.ok);
 //! let rep = model.rollout(&demo.q[0], &demo.omega[0], &demo.goal(), &demo.times);

@@ -62,7 +62,7 @@ pub(super) fn metric_candidates(m0: &DMatrix<f64>) -> Vec<DMatrix<f64>> {
         for i in 0..d {
             for &f in &[0.33, 3.0] {
                 let v = e.eigenvectors.column(i);
-                out.push(m0 + (&v * v.transpose()) * (f - 1.0) * e.eigenvalues[i]);
+                out.push(m0 + (v * v.transpose()) * (f - 1.0) * e.eigenvalues[i]);
             }
         }
         out.push(DMatrix::identity(d, d));

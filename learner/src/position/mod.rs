@@ -41,10 +41,11 @@
 //! ([`LearnerError::Certificate`](crate::LearnerError::Certificate)).
 //!
 //! ```no_run
-//! use learner::{demo, lasa, position};
+//! use learner::{demo, position};
 //! use learner::position::VelocityField;
-//! let dir = lasa::ensure_lasa(&lasa::data_dir()).unwrap();
-//! let raw = lasa::load_shape(&dir, "Angle").unwrap().demos;
+//! use std::path::Path;
+//! let files = ["demo_0.csv", "demo_1.csv", "demo_2.csv"]; // t,x,y each
+//! let raw = files.iter().map(|f| demo::read_csv(Path::new(f))).collect::<Result<Vec<_>, _>>().unwrap();
 //! let set = demo::preprocess(raw).unwrap();
 //! let fit = position::train(&set, &position::TrainOptions::default()).unwrap();
 //! assert!(fit.certificate.ok);

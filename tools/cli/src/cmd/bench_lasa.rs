@@ -1,9 +1,9 @@
 //! `cdsp bench lasa`: train and evaluate CDSP on the LASA handwriting shapes; writes
 //! `DIR/lasa.json`, `DIR/lasa.md`, `DIR/<shape>/repro_<i>.csv` and `DIR/<shape>.svg`.
-//! The maths is in `learner::bench_lasa`; this is the shell (timing, progress, files).
+//! The benchmark is `cdsp_bench::lasa_bench`; this is the shell (arguments, progress bar).
 
 use anyhow::Context;
-use learner::bench_lasa;
+use cdsp_bench::{lasa, lasa_bench};
 use learner::position::{Refine, TrainOptions};
 use std::path::PathBuf;
 
@@ -32,18 +32,14 @@ pub struct LasaArgs {
 }
 
 pub fn run(a: LasaArgs) -> anyhow::Result<()> {
-    let data = learner::lasa::ensure_lasa(&learner::lasa::data_dir())?;
     let shapes: Vec<String> = match a.shapes {
         Some(s) => s,
-        None => learner::lasa::SHAPES.iter().map(|s| s.to_string()).collect(),
+        None => lasa::SHAPES.iter().map(|s| s.to_string()).collect(),
     };
     for s in &shapes {
-        anyhow::ensure!(
-            learner::lasa::SHAPES.contains(&s.as_str()),
-            "unknown shape {s:?}; known: {}",
-            learner::lasa::SHAPES.join(", ")
-        );
+        lasa::check_shape(s)?;
     }
+    let data = lasa::ensure_lasa(&lasa::data_dir())?;
     let refine = match a.refine.as_str() {
         "paper" => Refine::Paper,
         "trajectory" => Refine::Trajectory,
@@ -55,7 +51,7 @@ pub fn run(a: LasaArgs) -> anyhow::Result<()> {
         indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} {msg} [{elapsed}]")
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
-    let (_, _, md) = bench_lasa::run_benchmark(&data, &shapes, &opts, &a.out, !a.no_plots, &mut |i, name| {
+    let (_, _, md) = lasa_bench::run_benchmark(&data, &shapes, &opts, &a.out, !a.no_plots, &mut |i, name| {
         pb.set_position(i as u64);
         pb.set_message(name.to_string());
     })

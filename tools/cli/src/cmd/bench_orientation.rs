@@ -1,5 +1,5 @@
 //! `cdsp bench orientation`: the synthetic orientation benchmark of the paper's Sect. 5.2
-//! (CDSP vs the orientation DMP). Thin shell over `learner::bench_orientation`: argument
+//! (CDSP vs the orientation DMP). Thin shell over `cdsp_bench::orientation_bench`: argument
 //! parsing, wall-clock timing of training, a progress bar and file output.
 //!
 //! Writes `DIR/orientation.json`, `DIR/orientation.md`, `DIR/dataset/traj_<i>.csv`,
@@ -8,7 +8,8 @@
 //! `fig8_angular_velocity.svg`, `fig8b_angular_acceleration.svg`).
 
 use anyhow::Context;
-use learner::bench_orientation::{bench_one, markdown, summarise, write_plots, BenchConfig};
+use cdsp_bench::orientation_bench::{bench_one, markdown, summarise, BenchConfig};
+use cdsp_bench::plot::orientation_figures;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -37,7 +38,8 @@ pub fn run(a: OrientationArgs) -> anyhow::Result<()> {
     anyhow::ensure!(a.k >= 1, "--k must be at least 1");
     let mut cfg = BenchConfig { n: a.n, k: a.k, seed: a.seed, ..BenchConfig::default() };
     cfg.cdsp.refine_iterations = a.refine;
-    let data = learner::synthetic::generate(&cfg.synthetic()).context("generating the synthetic data set")?;
+    let data =
+        cdsp_bench::synthetic::generate(&cfg.synthetic()).context("generating the synthetic data set")?;
     for sub in ["dataset", "cdsp", "odmp"] {
         std::fs::create_dir_all(a.out.join(sub))
             .with_context(|| format!("creating {}", a.out.join(sub).display()))?;
@@ -82,7 +84,7 @@ pub fn run(a: OrientationArgs) -> anyhow::Result<()> {
         a.out.display()
     );
     std::fs::write(a.out.join("orientation.md"), markdown(&report, &runs, &command))?;
-    write_plots(&a.out, &data[0], &runs[0])?;
+    orientation_figures(&a.out, &data[0], &runs[0])?;
     println!("{}", markdown(&report, &runs, &command));
     Ok(())
 }

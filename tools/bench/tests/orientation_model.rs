@@ -1,11 +1,12 @@
 //! End-to-end tests of the CDSP orientation learner, its certificate and the ODMP baseline on
 //! the synthetic data set of Sect. 5.2.
 
-use learner::bench_orientation::{angular_jerk, log_errors};
-use learner::odmp::{Odmp, OdmpParams};
+use cdsp_bench::odmp::{Odmp, OdmpParams};
+use cdsp_bench::orientation_bench::{angular_jerk, log_errors};
+use cdsp_bench::synthetic::{generate, SyntheticConfig};
+use cdsp_bench::BenchError;
 use learner::orientation::{train, OrientationModel, OrientationOptions};
 use learner::quat::{self, Quat};
-use learner::synthetic::{generate, SyntheticConfig};
 use learner::LearnerError;
 use nalgebra::Vector3;
 
@@ -90,7 +91,8 @@ fn bad_settings_are_refused() {
     let kappa = OrientationOptions { kappa: 0.9, ..OrientationOptions::default() };
     assert!(matches!(train(std::slice::from_ref(d), &kappa), Err(LearnerError::InvalidSetting { .. })));
     assert!(matches!(train(&[], &OrientationOptions::default()), Err(LearnerError::InvalidData { .. })));
-    assert!(Odmp::train(d, &OdmpParams { n_kernels: 1, ..OdmpParams::default() }).is_err());
+    let e = Odmp::train(d, &OdmpParams { n_kernels: 1, ..OdmpParams::default() }).unwrap_err();
+    assert!(matches!(e, BenchError::Setting { setting: "ODMP n_kernels", .. }), "{e}");
 }
 
 #[test]

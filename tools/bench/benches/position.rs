@@ -1,5 +1,5 @@
 //! Criterion benches: evaluating f(x) of a CDSP position model (K = 10, d = 2 and d = 3) and a
-//! 1,000-step RK4 rollout; also f(x) with the trainer's default warp. Run: `cargo bench -p learner --bench position`.
+//! 1,000-step RK4 rollout; also f(x) with the trainer's default warp. Run: `cargo bench -p cdsp-bench --bench position`.
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use learner::metrics::rollout;
 use learner::position::VelocityField;

@@ -4,20 +4,18 @@
 //! ```no_run
 //! # fn demo(model: &learner::position::PositionModel, set: &learner::demo::DemoSet) {
 //! let repros: Vec<Vec<Vec<f64>>> = vec![];
-//! learner::plot::streamlines_svg(std::path::Path::new("shape.svg"), "Angle", model, set, &repros).unwrap();
+//! cdsp_bench::plot::streamlines_svg(std::path::Path::new("shape.svg"), "Angle", model, set, &repros)
+//!     .unwrap();
 //! # }
 //! ```
 
-use crate::demo::DemoSet;
-use crate::error::{LearnerError, Result};
-use crate::metrics::rollout;
-use crate::position::VelocityField;
+use super::plot_err;
+use crate::error::{BenchError, Result};
+use learner::demo::DemoSet;
+use learner::metrics::rollout;
+use learner::position::VelocityField;
 use plotters::prelude::*;
 use std::path::Path;
-
-fn plot_err(path: &Path, e: impl std::fmt::Display) -> LearnerError {
-    LearnerError::BadFile { path: path.display().to_string(), what: format!("plotting failed: {e}") }
-}
 
 /// Write an SVG with streamlines of `field` over the demos' bounding box (plus a margin),
 /// the demos and the reproductions. Only 2-D fields are supported.
@@ -29,7 +27,11 @@ pub fn streamlines_svg(
     repros: &[Vec<Vec<f64>>],
 ) -> Result<()> {
     if field.dim() != 2 {
-        return Err(LearnerError::InvalidSetting { what: "streamline plots need a 2-D model".into() });
+        return Err(BenchError::Setting {
+            setting: "streamline plot dimension",
+            value: field.dim().to_string(),
+            expected: "a 2-D model",
+        });
     }
     let pts = set.demos.iter().flat_map(|d| d.x.iter()).chain(std::iter::once(&set.goal));
     let (mut x0, mut x1, mut y0, mut y1) =

@@ -20,8 +20,8 @@
 //! (`h_N = h_{N−1}`), `τ` = the demonstration's duration.
 //!
 //! ```
-//! use learner::odmp::{Odmp, OdmpParams};
-//! use learner::synthetic::{generate, SyntheticConfig};
+//! use cdsp_bench::odmp::{Odmp, OdmpParams};
+//! use cdsp_bench::synthetic::{generate, SyntheticConfig};
 //! let demo = &generate(&SyntheticConfig { n: 1, ..Default::default() }).unwrap()[0];
 //! let dmp = Odmp::train(demo, &OdmpParams::default()).unwrap();
 //! let rep = dmp.rollout(&demo.q[0], &demo.omega[0], &demo.times);
@@ -29,9 +29,9 @@
 //! assert!(err < 1e-2);
 //! ```
 
-use crate::error::{LearnerError, Result};
-use crate::orientation_demo::{OrientationDemo, OrientationTrajectory};
-use crate::quat::{self, Quat};
+use crate::error::{BenchError, Result};
+use learner::orientation_demo::{OrientationDemo, OrientationTrajectory};
+use learner::quat::{self, Quat};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
@@ -76,10 +76,19 @@ pub struct Odmp {
 impl Odmp {
     /// Learn the forcing term from one demonstration.
     pub fn train(demo: &OrientationDemo, p: &OdmpParams) -> Result<Self> {
-        if p.n_kernels < 2 || !(p.alpha_z > 0.0 && p.beta_z > 0.0 && p.alpha_x > 0.0) {
-            return Err(LearnerError::InvalidSetting {
-                what: format!("ODMP: need n_kernels >= 2 and positive gains (got {p:?})"),
+        if p.n_kernels < 2 {
+            return Err(BenchError::Setting {
+                setting: "ODMP n_kernels",
+                value: p.n_kernels.to_string(),
+                expected: "at least 2 kernels",
             });
+        }
+        for (setting, v) in
+            [("ODMP alpha_z", p.alpha_z), ("ODMP beta_z", p.beta_z), ("ODMP alpha_x", p.alpha_x)]
+        {
+            if !(v > 0.0) {
+                return Err(BenchError::Setting { setting, value: v.to_string(), expected: "a gain > 0" });
+            }
         }
         let tau = demo.duration();
         let t0 = demo.times[0];

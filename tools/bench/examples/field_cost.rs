@@ -4,7 +4,7 @@
 //! the learned field"). Also prints the time per call and a checksum of f over 400 points, which
 //! changes if any value does.
 //!
-//! `cargo run --release -p learner --example field_cost -- 3 warped 1000000`
+//! `cargo run --release -p cdsp-bench --example field_cost -- 3 warped 1000000`
 //! (dimension 2 or 3; `warped` or `plain`; number of calls).
 use learner::position::VelocityField;
 use std::hint::black_box;

@@ -14,7 +14,7 @@
 //! along one great circle: the rotation axis is fixed, only the speed profile changes.
 //!
 //! ```
-//! use learner::synthetic::{generate, SyntheticConfig};
+//! use cdsp_bench::synthetic::{generate, SyntheticConfig};
 //! let cfg = SyntheticConfig { n: 3, ..SyntheticConfig::default() };
 //! let set = generate(&cfg).unwrap();
 //! assert_eq!(set.len(), 3);
@@ -22,9 +22,9 @@
 //! assert_eq!(set, generate(&cfg).unwrap()); // seeded
 //! ```
 
-use crate::error::{LearnerError, Result};
-use crate::orientation_demo::OrientationDemo;
-use crate::quat::Quat;
+use crate::error::{BenchError, Result};
+use learner::orientation_demo::OrientationDemo;
+use learner::quat::Quat;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -70,11 +70,18 @@ fn random_unit(rng: &mut ChaCha8Rng) -> Quat {
 
 /// One minimum-jerk trajectory from `q0` to `qg` (goal taken on `q0`'s hemisphere).
 pub fn min_jerk_trajectory(q0: &Quat, qg: &Quat, duration_s: f64, samples: usize) -> Result<OrientationDemo> {
-    if samples < 3 || !(duration_s > 0.0) {
-        return Err(LearnerError::InvalidSetting {
-            what: format!(
-                "synthetic trajectory: need samples >= 3 and duration > 0 (got {samples}, {duration_s})"
-            ),
+    if samples < 3 {
+        return Err(BenchError::Setting {
+            setting: "synthetic samples",
+            value: samples.to_string(),
+            expected: "at least 3 samples per trajectory",
+        });
+    }
+    if !(duration_s > 0.0) {
+        return Err(BenchError::Setting {
+            setting: "synthetic duration_s",
+            value: duration_s.to_string(),
+            expected: "a duration > 0 s",
         });
     }
     let qg = if q0.dot(qg) < 0.0 { -*qg } else { *qg };
@@ -99,7 +106,11 @@ pub fn min_jerk_trajectory(q0: &Quat, qg: &Quat, duration_s: f64, samples: usize
 /// The whole data set, seeded and reproducible.
 pub fn generate(cfg: &SyntheticConfig) -> Result<Vec<OrientationDemo>> {
     if cfg.n == 0 {
-        return Err(LearnerError::InvalidSetting { what: "synthetic data set: n must be at least 1".into() });
+        return Err(BenchError::Setting {
+            setting: "synthetic n",
+            value: "0".into(),
+            expected: "at least 1 trajectory",
+        });
     }
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut out = Vec::with_capacity(cfg.n);
@@ -118,7 +129,7 @@ pub fn generate(cfg: &SyntheticConfig) -> Result<Vec<OrientationDemo>> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::quat;
+    use learner::quat;
 
     #[test]
     fn trajectories_are_unit_and_end_at_goal_at_rest() {

@@ -1,10 +1,8 @@
 //! The LASA benchmark without the CLI (same library call as `cdsp bench lasa`), for
 //! development and when the `cdsp` binary is not buildable:
-//! `cargo run --release -p learner --example lasa_eval -- [--k N] [--gamma G] [--refine none|paper|traj|grad] [--warp LAYERS] [--bumps N] [--iters N] [--em-restarts N] [--shapes A,B] [--out DIR] [--no-plots]`
-use learner::{
-    bench_lasa, lasa,
-    position::{Refine, TrainOptions},
-};
+//! `cargo run --release -p cdsp-bench --example lasa_eval -- [--k N] [--gamma G] [--refine none|paper|traj|grad] [--warp LAYERS] [--bumps N] [--iters N] [--em-restarts N] [--shapes A,B] [--out DIR] [--no-plots]`
+use cdsp_bench::{lasa, lasa_bench};
+use learner::position::{Refine, TrainOptions};
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -42,7 +40,7 @@ fn main() {
         i += 2;
     }
     let dir = lasa::ensure_lasa(&lasa::data_dir()).expect("LASA data");
-    let (_, _, md) = bench_lasa::run_benchmark(&dir, &shapes, &o, &out, plots, &mut |i, n| {
+    let (_, _, md) = lasa_bench::run_benchmark(&dir, &shapes, &o, &out, plots, &mut |i, n| {
         eprintln!("[{}/{}] {n}", i + 1, shapes.len())
     })
     .expect("benchmark");

@@ -3,17 +3,18 @@
 //! around [`run_shape`] and [`summarise`] (it adds timing, progress, files and plots).
 //!
 //! ```no_run
-//! use learner::{bench_lasa, lasa, position::TrainOptions};
+//! use cdsp_bench::{lasa, lasa_bench};
+//! use learner::position::TrainOptions;
 //! let dir = lasa::ensure_lasa(&lasa::data_dir()).unwrap();
-//! let r = bench_lasa::run_shape(&dir, "Angle", &TrainOptions::default()).unwrap();
+//! let r = lasa_bench::run_shape(&dir, "Angle", &TrainOptions::default()).unwrap();
 //! println!("{} SEA {:.1} mm²", r.result.name, r.result.sea_mm2);
 //! ```
 
-use crate::demo::{preprocess, DemoSet};
-use crate::error::Result;
+use crate::error::{BenchError, Result};
 use crate::lasa;
-use crate::metrics;
-use crate::position::{self, Certificate, PositionModel, TrainOptions, VelocityField};
+use learner::demo::{preprocess, DemoSet};
+use learner::metrics;
+use learner::position::{self, Certificate, PositionModel, TrainOptions, VelocityField};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -156,9 +157,8 @@ pub fn run_benchmark(
     plots: bool,
     progress: &mut dyn FnMut(usize, &str),
 ) -> Result<(Vec<ShapeResult>, Summary, String)> {
-    use crate::error::LearnerError;
     use std::io::Write;
-    let ioe = |p: &Path, e: std::io::Error| LearnerError::Io { path: p.display().to_string(), source: e };
+    let ioe = BenchError::io;
     std::fs::create_dir_all(out).map_err(|e| ioe(out, e))?;
     let mut results = Vec::new();
     for (i, name) in shapes.iter().enumerate() {
