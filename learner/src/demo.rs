@@ -25,7 +25,7 @@
 //! assert!((set.demos[0].xd[0][0] + 4.0).abs() < 1e-9);
 //! ```
 
-use crate::error::{LearnerError, Result};
+use crate::error::{DemoProblem, FileProblem, LearnerError, Result};
 use std::path::Path;
 
 /// A demonstration as recorded: times, positions and optionally velocities.
@@ -95,10 +95,6 @@ fn dist(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(p, q)| (p - q).powi(2)).sum::<f64>().sqrt()
 }
 
-fn bad(what: String) -> LearnerError {
-    LearnerError::InvalidData { what }
-}
-
 /// Third-order (window 3) median filter, ends kept.
 pub fn median3(v: &[f64]) -> Vec<f64> {
     let mut out = v.to_vec();
@@ -113,12 +109,12 @@ pub fn median3(v: &[f64]) -> Vec<f64> {
 /// Validate, differentiate and translate raw demos; see the module docs.
 pub fn preprocess(raw: Vec<RawDemo>) -> Result<DemoSet> {
     if raw.is_empty() {
-        return Err(bad("no demonstrations given".into()));
+        return Err(LearnerError::NoDemos { learner: "demonstration preprocessing" });
     }
     let mut warnings = Vec::new();
     let d = raw[0].x.first().map_or(0, |p| p.len());
     if d == 0 {
-        return Err(bad(format!("{}: no samples (or zero-dimensional samples)", raw[0].name)));
+        return Err(LearnerError::demo(&raw[0].name, None, DemoProblem::NoSamples));
     }
     if raw.len() == 1 {
         warnings.push(format!(
@@ -131,29 +127,50 @@ pub fn preprocess(raw: Vec<RawDemo>) -> Result<DemoSet> {
     for r in raw {
         let n = &r.name;
         if r.t.len() != r.x.len() {
-            return Err(bad(format!("{n}: {} times but {} positions", r.t.len(), r.x.len())));
+            let problem = DemoProblem::Lengths {
+                counted: "times",
+                got: r.t.len(),
+                per: "positions",
+                expected: r.x.len(),
+            };
+            return Err(LearnerError::demo(n, None, problem));
         }
         if let Some(v) = &r.xd {
             if v.len() != r.x.len() {
-                return Err(bad(format!("{n}: {} velocities but {} positions", v.len(), r.x.len())));
+                let problem = DemoProblem::Lengths {
+                    counted: "velocities",
+                    got: v.len(),
+                    per: "positions",
+                    expected: r.x.len(),
+                };
+                return Err(LearnerError::demo(n, None, problem));
             }
         }
         for (i, p) in r.x.iter().enumerate() {
             if p.len() != d {
-                return Err(bad(format!(
-                    "{n}, sample {i}: dimension {} differs from the first demo's {d}",
-                    p.len()
-                )));
+                return Err(LearnerError::demo(
+                    n,
+                    Some(i),
+                    DemoProblem::Dimension { got: p.len(), expected: d },
+                ));
             }
             if let Some(c) = p.iter().position(|v| !v.is_finite()) {
-                return Err(bad(format!("{n}, sample {i}: coordinate {c} is {}", p[c])));
+                let problem =
+                    DemoProblem::NonFinite { quantity: format!("coordinate {c}"), value: p[c].to_string() };
+                return Err(LearnerError::demo(n, Some(i), problem));
             }
             if !r.t[i].is_finite() {
-                return Err(bad(format!("{n}, sample {i}: time is {}", r.t[i])));
+                let problem = DemoProblem::NonFinite { quantity: "time".into(), value: r.t[i].to_string() };
+                return Err(LearnerError::demo(n, Some(i), problem));
             }
             if let Some(v) = &r.xd {
                 if v[i].len() != d || v[i].iter().any(|x| !x.is_finite()) {
-                    return Err(bad(format!("{n}, sample {i}: velocity is not a finite {d}-vector")));
+                    let problem = if v[i].len() != d {
+                        DemoProblem::Dimension { got: v[i].len(), expected: d }
+                    } else {
+                        DemoProblem::NonFinite { quantity: "velocity".into(), value: format!("{:?}", v[i]) }
+                    };
+                    return Err(LearnerError::demo(n, Some(i), problem));
                 }
             }
         }
@@ -162,11 +179,8 @@ pub fn preprocess(raw: Vec<RawDemo>) -> Result<DemoSet> {
         let mut dups = Vec::new();
         for i in 1..r.x.len() {
             if r.t[i] <= r.t[i - 1] {
-                return Err(bad(format!(
-                    "{n}, sample {i}: time {} does not increase (previous {})",
-                    r.t[i],
-                    r.t[i - 1]
-                )));
+                let problem = DemoProblem::TimeNotIncreasing { time: r.t[i], previous: r.t[i - 1] };
+                return Err(LearnerError::demo(n, Some(i), problem));
             }
             if r.x[i] == r.x[i - 1] && r.xd.is_none() {
                 keep[i] = false;
@@ -183,10 +197,7 @@ pub fn preprocess(raw: Vec<RawDemo>) -> Result<DemoSet> {
         }
         let idx: Vec<usize> = (0..r.x.len()).filter(|&i| keep[i]).collect();
         if idx.len() < 3 {
-            return Err(bad(format!(
-                "{n}: only {} distinct sample(s); a demonstration needs at least 3",
-                idx.len()
-            )));
+            return Err(LearnerError::demo(n, None, DemoProblem::TooFewSamples { got: idx.len(), need: 3 }));
         }
         let t: Vec<f64> = idx.iter().map(|&i| r.t[i]).collect();
         let x: Vec<Vec<f64>> = idx.iter().map(|&i| r.x[i].clone()).collect();
@@ -207,7 +218,7 @@ pub fn preprocess(raw: Vec<RawDemo>) -> Result<DemoSet> {
         };
         let xd: Vec<Vec<f64>> = xd;
         if xd.iter().all(|v| v.iter().all(|&c| c == 0.0)) {
-            return Err(bad(format!("{n}: every velocity is zero (the demonstration never moves)")));
+            return Err(LearnerError::demo(n, None, DemoProblem::NeverMoves));
         }
         demos.push(Demo { name: r.name, t, x, xd });
     }
@@ -261,29 +272,25 @@ pub fn parse_csv(name: &str, text: &str) -> Result<RawDemo> {
                 continue;
             }
             Err(_) => {
-                return Err(LearnerError::BadFile {
-                    path: name.into(),
-                    what: format!("line {}: not a number in {line:?}", ln + 1),
-                })
+                return Err(LearnerError::file(
+                    name,
+                    FileProblem::CsvLine { line: ln + 1, problem: format!("not a number in {line:?}") },
+                ))
             }
         };
         let nc = *ncols.get_or_insert(vals.len());
         if vals.len() != nc || !(3..=4).contains(&nc) {
-            return Err(LearnerError::BadFile {
-                path: name.into(),
-                what: format!(
-                    "line {}: {} columns; expected t,x,y or t,x,y,z ({} columns as in the first line)",
-                    ln + 1,
-                    vals.len(),
-                    nc
-                ),
-            });
+            let problem = format!(
+                "{} columns; expected t,x,y or t,x,y,z ({nc} columns as in the first line)",
+                vals.len()
+            );
+            return Err(LearnerError::file(name, FileProblem::CsvLine { line: ln + 1, problem }));
         }
         t.push(vals[0]);
         x.push(vals[1..].to_vec());
     }
     if t.is_empty() {
-        return Err(LearnerError::BadFile { path: name.into(), what: "no data rows".into() });
+        return Err(LearnerError::file(name, FileProblem::Empty));
     }
     Ok(RawDemo { name: name.into(), t, x, xd: None })
 }
@@ -307,22 +314,26 @@ mod tests {
         let mut nan = ok;
         nan[2][1] = f64::NAN;
         let e = preprocess(vec![raw("a", &ok), raw("b", &nan)]).unwrap_err().to_string();
-        assert!(e.contains("b, sample 2") && e.contains("NaN"), "{e}");
+        assert!(e.contains("demo 'b', sample 2") && e.contains("NaN"), "{e}");
         let mut inf = ok;
         inf[1][0] = f64::INFINITY;
         let e = preprocess(vec![raw("c", &inf)]).unwrap_err().to_string();
-        assert!(e.contains("c, sample 1") && e.contains("inf"), "{e}");
+        assert!(e.contains("demo 'c', sample 1") && e.contains("inf"), "{e}");
         let mut r3 = raw("d3", &ok);
         r3.x[2] = vec![1.0, 1.0, 1.0];
         let e = preprocess(vec![raw("a", &ok), r3]).unwrap_err().to_string();
-        assert!(e.contains("d3, sample 2") && e.contains("dimension 3"), "{e}");
+        assert!(e.contains("demo 'd3', sample 2") && e.contains("dimension 3"), "{e}");
         let still = [[1.0, 1.0]; 5];
         let e = preprocess(vec![raw("still", &still)]).unwrap_err().to_string();
         assert!(e.contains("still"), "{e}");
         let mut zv = raw("zv", &ok);
         zv.xd = Some(vec![vec![0.0, 0.0]; 4]);
-        let e = preprocess(vec![zv]).unwrap_err().to_string();
-        assert!(e.contains("zv") && e.contains("velocity is zero"), "{e}");
+        let e = preprocess(vec![zv]).unwrap_err();
+        assert!(
+            matches!(&e, LearnerError::Demo { demo, sample: None, problem: DemoProblem::NeverMoves } if demo == "zv"),
+            "{e}"
+        );
+        assert!(e.to_string().contains("velocity is zero"), "{e}");
     }
 
     #[test]

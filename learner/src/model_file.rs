@@ -25,7 +25,7 @@
 //! assert!(GAINS.from_json::<Body>("mem", &edited, |_, _| Ok(())).is_err());
 //! ```
 
-use crate::error::{LearnerError, Result};
+use crate::error::{FileProblem, LearnerError, Result};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
@@ -89,29 +89,24 @@ impl Envelope {
         &self,
         name: &str,
         text: &str,
-        check: impl FnOnce(u32, &B) -> std::result::Result<(), String>,
+        check: impl FnOnce(u32, &B) -> std::result::Result<(), FileProblem>,
     ) -> Result<B> {
-        let bf = |w: String| LearnerError::BadFile { path: name.into(), what: w };
-        let v: serde_json::Value = serde_json::from_str(text).map_err(|e| bf(format!("not JSON: {e}")))?;
+        let bf = |problem: FileProblem| LearnerError::file(name, problem);
+        let v: serde_json::Value =
+            serde_json::from_str(text).map_err(|e| bf(FileProblem::NotJson(e.to_string())))?;
         if v.get("format").and_then(|f| f.as_str()) != Some(self.format) {
-            return Err(bf(format!("not a {} file", self.format)));
+            return Err(bf(FileProblem::WrongFormat { expected: self.format }));
         }
-        let ver = v.get("version").and_then(|f| f.as_u64()).unwrap_or(0);
-        if ver == 0 || ver > self.newest as u64 {
-            return Err(bf(format!(
-                "version {ver} is not supported (this build reads versions 1 to {})",
-                self.newest
-            )));
+        let version = v.get("version").and_then(|f| f.as_u64()).unwrap_or(0);
+        if version == 0 || version > self.newest as u64 {
+            return Err(bf(FileProblem::UnsupportedVersion { version, newest: self.newest }));
         }
-        let f: Opened<B> =
-            serde_json::from_value(v).map_err(|e| bf(format!("malformed {}: {e}", self.noun)))?;
+        let f: Opened<B> = serde_json::from_value(v)
+            .map_err(|e| bf(FileProblem::Malformed { what: self.noun, detail: e.to_string() }))?;
         check(f.version, &f.body).map_err(bf)?;
-        let h = self.content_hash(f.version, &f.body);
-        if h != f.sha256 {
-            return Err(bf(format!(
-                "content hash mismatch (file says {}, content is {h}): edited or corrupt",
-                f.sha256
-            )));
+        let computed = self.content_hash(f.version, &f.body);
+        if computed != f.sha256 {
+            return Err(bf(FileProblem::HashMismatch { stored: f.sha256, computed }));
         }
         Ok(f.body)
     }

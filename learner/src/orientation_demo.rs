@@ -22,7 +22,7 @@
 //! assert!((demo.omega[10].z - 1.0).abs() < 1e-12);
 //! ```
 
-use crate::error::{LearnerError, Result};
+use crate::error::{DemoProblem, FileProblem, LearnerError, Result};
 use crate::quat::{self, Quat};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -89,14 +89,20 @@ impl OrientationDemo {
         omega: &[Vector3<f64>],
     ) -> Result<(Self, Vec<String>)> {
         if omega.len() != qs.len() {
-            return Err(invalid(format!(
-                "demo '{name}': {} angular velocities for {} quaternions",
-                omega.len(),
-                qs.len()
-            )));
+            let problem = DemoProblem::Lengths {
+                counted: "angular velocities",
+                got: omega.len(),
+                per: "quaternions",
+                expected: qs.len(),
+            };
+            return Err(LearnerError::demo(name, None, problem));
         }
         if let Some(i) = omega.iter().position(|w| !w.iter().all(|v| v.is_finite())) {
-            return Err(invalid(format!("demo '{name}' sample {i}: angular velocity is not finite")));
+            let problem = DemoProblem::NonFinite {
+                quantity: "angular velocity".into(),
+                value: format!("{:?}", omega[i]),
+            };
+            return Err(LearnerError::demo(name, Some(i), problem));
         }
         let (times, q, warnings) = clean(name, times, qs)?;
         let omega = omega.to_vec();
@@ -115,25 +121,28 @@ impl OrientationDemo {
         let text = std::fs::read_to_string(path)
             .map_err(|source| LearnerError::Io { path: name.clone(), source })?;
         let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
-        let bad = |what: String| LearnerError::BadFile { path: name.clone(), what };
-        let (_, header) = lines.next().ok_or_else(|| bad("empty file".into()))?;
+        let bad = |problem: FileProblem| LearnerError::file(name.clone(), problem);
+        let (_, header) = lines.next().ok_or_else(|| bad(FileProblem::Empty))?;
         let cols: Vec<&str> = header.split(',').map(|s| s.trim()).collect();
         let with_omega = match cols.as_slice() {
             ["t", "qw", "qx", "qy", "qz"] => false,
             ["t", "qw", "qx", "qy", "qz", "wx", "wy", "wz"] => true,
             _ => {
-                return Err(bad(format!(
-                    "header '{header}': expected t,qw,qx,qy,qz or t,qw,qx,qy,qz,wx,wy,wz"
-                )))
+                return Err(bad(FileProblem::CsvHeader {
+                    header: header.into(),
+                    expected: "t,qw,qx,qy,qz or t,qw,qx,qy,qz,wx,wy,wz",
+                }))
             }
         };
         let (mut t, mut q, mut w) = (Vec::new(), Vec::new(), Vec::new());
         for (ln, line) in lines {
             let vals: std::result::Result<Vec<f64>, _> =
                 line.split(',').map(|s| s.trim().parse::<f64>()).collect();
-            let vals = vals.map_err(|e| bad(format!("line {}: {e}", ln + 1)))?;
+            let vals =
+                vals.map_err(|e| bad(FileProblem::CsvLine { line: ln + 1, problem: e.to_string() }))?;
             if vals.len() != cols.len() {
-                return Err(bad(format!("line {}: {} columns, expected {}", ln + 1, vals.len(), cols.len())));
+                let problem = format!("{} columns, expected {}", vals.len(), cols.len());
+                return Err(bad(FileProblem::CsvLine { line: ln + 1, problem }));
             }
             t.push(vals[0]);
             q.push(Quat::new(vals[1], vals[2], vals[3], vals[4]));
@@ -215,28 +224,29 @@ pub fn median3(x: &[Vector3<f64>]) -> Vec<Vector3<f64>> {
     out
 }
 
-fn invalid(what: String) -> LearnerError {
-    LearnerError::InvalidData { what }
-}
-
 /// Checks shared by both constructors; returns (times, unit aligned quaternions, warnings).
 fn clean(name: &str, times: &[f64], qs: &[Quat]) -> Result<(Vec<f64>, Vec<Quat>, Vec<String>)> {
     let mut warnings = Vec::new();
     if times.len() != qs.len() {
-        return Err(invalid(format!("demo '{name}': {} times for {} quaternions", times.len(), qs.len())));
+        let problem = DemoProblem::Lengths {
+            counted: "times",
+            got: times.len(),
+            per: "quaternions",
+            expected: qs.len(),
+        };
+        return Err(LearnerError::demo(name, None, problem));
     }
     if qs.len() < 3 {
-        return Err(invalid(format!("demo '{name}': {} samples, need at least 3", qs.len())));
+        return Err(LearnerError::demo(name, None, DemoProblem::TooFewSamples { got: qs.len(), need: 3 }));
     }
     for (i, t) in times.iter().enumerate() {
         if !t.is_finite() {
-            return Err(invalid(format!("demo '{name}' sample {i}: time is not finite")));
+            let problem = DemoProblem::NonFinite { quantity: "time".into(), value: t.to_string() };
+            return Err(LearnerError::demo(name, Some(i), problem));
         }
         if i > 0 && *t <= times[i - 1] {
-            return Err(invalid(format!(
-                "demo '{name}' sample {i}: time {t} does not increase (previous {})",
-                times[i - 1]
-            )));
+            let problem = DemoProblem::TimeNotIncreasing { time: *t, previous: times[i - 1] };
+            return Err(LearnerError::demo(name, Some(i), problem));
         }
     }
     let mut q = Vec::with_capacity(qs.len());
@@ -244,15 +254,13 @@ fn clean(name: &str, times: &[f64], qs: &[Quat]) -> Result<(Vec<f64>, Vec<Quat>,
     let mut worst = 0.0f64;
     for (i, qi) in qs.iter().enumerate() {
         if !qi.is_finite() {
-            return Err(invalid(format!("demo '{name}' sample {i}: quaternion {qi:?} is not finite")));
+            let problem = DemoProblem::NonFinite { quantity: "quaternion".into(), value: format!("{qi:?}") };
+            return Err(LearnerError::demo(name, Some(i), problem));
         }
         let dev = (qi.norm() - 1.0).abs();
         if dev > NORM_REFUSE {
-            return Err(invalid(format!(
-                "demo '{name}' sample {i}: quaternion norm {:.4} is far from 1 (more than {NORM_REFUSE} off): \
-                 not a unit quaternion; check the column order (t,qw,qx,qy,qz)",
-                qi.norm()
-            )));
+            let problem = DemoProblem::NotUnit { norm: qi.norm(), tolerance: NORM_REFUSE };
+            return Err(LearnerError::demo(name, Some(i), problem));
         }
         if dev > NORM_WARN {
             renormalised += 1;
@@ -292,17 +300,16 @@ fn clean(name: &str, times: &[f64], qs: &[Quat]) -> Result<(Vec<f64>, Vec<Quat>,
     }
     let max_motion = q.iter().map(|qi| quat::angle_between(qi, &q[0])).fold(0.0, f64::max);
     if max_motion < MIN_MOTION_RAD {
-        return Err(invalid(format!(
-            "demo '{name}': the orientation is constant (turns at most {max_motion:.1e} rad): nothing to learn"
-        )));
+        return Err(LearnerError::demo(
+            name,
+            None,
+            DemoProblem::ConstantOrientation { max_turn_rad: max_motion },
+        ));
     }
     let goal = *q.last().unwrap();
     let sg = quat::angle_between(&q[0], &goal);
     if sg < MIN_START_GOAL_RAD {
-        return Err(invalid(format!(
-            "demo '{name}': the goal equals the start (they differ by {sg:.1e} rad): a point-to-point \
-             model cannot leave a goal it starts at; split the demo into motions between distinct orientations"
-        )));
+        return Err(LearnerError::demo(name, None, DemoProblem::GoalIsStart { angle_rad: sg }));
     }
     if quat::error(&goal, &q[0]).norm() > std::f64::consts::FRAC_PI_2 {
         warnings.push(format!(

@@ -20,7 +20,7 @@
 //! ```
 
 use crate::demo::{preprocess, RawDemo};
-use crate::error::{LearnerError, Result};
+use crate::error::{DemoProblem, FileProblem, LearnerError, Result};
 use crate::model_file::{self, Envelope};
 use crate::orientation::{self, OrientationModel, OrientationOptions};
 use crate::orientation_demo::OrientationDemo;
@@ -103,16 +103,20 @@ pub struct PoseFit {
 /// Train position and orientation dynamics from pose demonstrations (Algorithm 1).
 pub fn train(demos: &[PoseDemo], opts: &PoseOptions) -> Result<PoseFit> {
     if demos.is_empty() {
-        return Err(LearnerError::InvalidData { what: "pose training: no demonstrations".into() });
+        return Err(LearnerError::NoDemos { learner: "pose training" });
     }
     let mut warnings = Vec::new();
     let mut raw = Vec::with_capacity(demos.len());
     let mut odemos = Vec::with_capacity(demos.len());
     for d in demos {
         if d.times.len() != d.poses.len() {
-            return Err(LearnerError::InvalidData {
-                what: format!("pose demo '{}': {} times for {} poses", d.name, d.times.len(), d.poses.len()),
-            });
+            let problem = DemoProblem::Lengths {
+                counted: "times",
+                got: d.times.len(),
+                per: "poses",
+                expected: d.poses.len(),
+            };
+            return Err(LearnerError::demo(&d.name, None, problem));
         }
         raw.push(RawDemo {
             name: d.name.clone(),
@@ -188,19 +192,19 @@ impl PoseModel {
 
     /// Parse a model file (format, version, content hash and certificates checked).
     pub fn from_json(name: &str, text: &str) -> Result<Self> {
-        let bf = |w: String| LearnerError::BadFile { path: name.into(), what: w };
-        let body: Body = FILE.from_json(name, text, |ver, b: &Body| {
+        let bf = |problem: FileProblem| LearnerError::file(name, problem);
+        let body: Body = FILE.from_json(name, text, |version, b: &Body| {
             let needed = b.model.file_version();
-            if ver != needed {
-                return Err(format!("version {ver} does not match the content (a version {needed} model)"));
+            if version != needed {
+                return Err(FileProblem::VersionMismatch { version, needed });
             }
             Ok(())
         })?;
         let mut model = body.model;
-        model.position.rebuild().map_err(|e| bf(e.to_string()))?;
-        model.orientation.rebuild().map_err(|e| bf(e.to_string()))?;
+        model.position.rebuild().map_err(|e| bf(FileProblem::InvalidModel(Box::new(e))))?;
+        model.orientation.rebuild().map_err(|e| bf(FileProblem::InvalidModel(Box::new(e))))?;
         if !model.certified() {
-            return Err(bf("a stored certificate is not ok; refusing to load an unverified model".into()));
+            return Err(bf(FileProblem::Uncertified));
         }
         Ok(model)
     }

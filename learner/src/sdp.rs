@@ -68,7 +68,7 @@
 //! assert!((a_fit - a_true).amax() < 1e-4);
 //! ```
 
-use crate::error::{LearnerError, Result};
+use crate::error::{LearnerError, Result, SolverProblem};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
 use nalgebra::DMatrix;
@@ -498,7 +498,7 @@ impl SdpBuilder {
     pub fn solve(&self, settings: &SdpSettings) -> Result<SdpSolution> {
         let n = self.n;
         if n == 0 {
-            return Err(LearnerError::InvalidSetting { what: "SDP has no variables".into() });
+            return Err(LearnerError::Solver { problem: SolverProblem::NoVariables });
         }
         let mut me = self.clone();
         me.grow_gram();
@@ -565,9 +565,7 @@ impl SdpBuilder {
             cones.push(SupportedConeT::PSDTriangleConeT(s.n));
         }
         if let Some(bad) = av.iter().chain(b.iter()).chain(me.lin.iter()).find(|v| !v.is_finite()) {
-            return Err(LearnerError::Solver {
-                what: format!("non-finite coefficient {bad} in the SDP data (check the input data)"),
-            });
+            return Err(LearnerError::Solver { problem: SolverProblem::NonFinite { value: *bad } });
         }
         let a = CscMatrix::new_from_triplets(row, n, ai, aj, av);
         let cl = DefaultSettingsBuilder::default()
@@ -577,9 +575,13 @@ impl SdpBuilder {
             .tol_gap_rel(settings.tol)
             .tol_feas(settings.tol)
             .build()
-            .map_err(|e| LearnerError::Solver { what: format!("settings: {e:?}") })?;
-        let mut solver = DefaultSolver::new(&p, &me.lin, &a, &b, &cones, cl)
-            .map_err(|e| LearnerError::Solver { what: format!("problem setup: {e:?}") })?;
+            .map_err(|e| LearnerError::Solver {
+                problem: SolverProblem::Rejected { what: "settings", detail: format!("{e:?}") },
+            })?;
+        let mut solver =
+            DefaultSolver::new(&p, &me.lin, &a, &b, &cones, cl).map_err(|e| LearnerError::Solver {
+                problem: SolverProblem::Rejected { what: "problem", detail: format!("{e:?}") },
+            })?;
         solver.solve();
         let sol = &solver.solution;
         let full = match sol.status {
@@ -587,11 +589,7 @@ impl SdpBuilder {
             SolverStatus::AlmostSolved if settings.accept_almost => false,
             st => {
                 return Err(LearnerError::Solver {
-                    what: format!(
-                        "clarabel ended with status {st:?} after {} iterations \
-                         (infeasible constraints or badly scaled data)",
-                        sol.iterations
-                    ),
+                    problem: SolverProblem::Status { status: format!("{st:?}"), iterations: sol.iterations },
                 })
             }
         };

@@ -1,5 +1,6 @@
 //! Bad orientation input gives clear errors or warnings, never a panic.
 
+use learner::error::FileProblem;
 use learner::orientation_demo::OrientationDemo;
 use learner::quat::{self, Quat};
 use learner::LearnerError;
@@ -13,7 +14,7 @@ fn clean() -> (Vec<f64>, Vec<Quat>) {
 
 fn err_text(r: learner::Result<(OrientationDemo, Vec<String>)>) -> String {
     match r {
-        Err(LearnerError::InvalidData { what }) => what,
+        Err(e @ LearnerError::Demo { .. }) => e.to_string(),
         Err(e) => panic!("unexpected error kind: {e}"),
         Ok(_) => panic!("expected an error"),
     }
@@ -96,11 +97,14 @@ fn bad_csv_files_name_the_file_and_line() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("x.csv");
     std::fs::write(&p, "t,qx,qy\n0,1,2\n").unwrap();
-    assert!(matches!(OrientationDemo::read_csv(&p), Err(LearnerError::BadFile { .. })));
+    assert!(matches!(
+        OrientationDemo::read_csv(&p),
+        Err(LearnerError::BadFile { problem: FileProblem::CsvHeader { .. }, .. })
+    ));
     std::fs::write(&p, "t,qw,qx,qy,qz\n0,1,0,0,0\n0.1,1,0,zero,0\n").unwrap();
     match OrientationDemo::read_csv(&p) {
-        Err(LearnerError::BadFile { what, path }) => {
-            assert!(what.contains("line 3"), "{what}");
+        Err(LearnerError::BadFile { problem: FileProblem::CsvLine { line, .. }, path }) => {
+            assert_eq!(line, 3);
             assert!(path.ends_with("x.csv"));
         }
         other => panic!("{:?}", other.map(|_| ())),

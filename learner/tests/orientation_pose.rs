@@ -1,5 +1,6 @@
 //! Pose models (Algorithm 1): position + orientation trained together, one file, one rollout.
 
+use learner::error::FileProblem;
 use learner::pose::{train, Pose, PoseDemo, PoseModel, PoseOptions};
 use learner::quat::{self, Quat};
 use learner::LearnerError;
@@ -67,7 +68,10 @@ fn pose_model_trains_saves_and_rolls_out() {
     let text = std::fs::read_to_string(dir.path().join("pose.json")).unwrap();
     let tampered = text.replacen("\"kappa\": 0.7", "\"kappa\": 0.71", 1);
     assert_ne!(tampered, text);
-    assert!(matches!(PoseModel::from_json("t", &tampered), Err(LearnerError::BadFile { .. })));
+    assert!(matches!(
+        PoseModel::from_json("t", &tampered),
+        Err(LearnerError::BadFile { problem: FileProblem::HashMismatch { .. }, .. })
+    ));
 }
 
 #[test]
@@ -76,7 +80,7 @@ fn pose_demo_with_mismatched_lengths_is_refused() {
     let mut d = demo("bad", [0.9, 0.3, 0.5], quat::exp(&Vector3::new(0.4, 0.2, 0.1)), &goal);
     d.times.pop();
     match train(&[d], &PoseOptions::default()) {
-        Err(LearnerError::InvalidData { what }) => assert!(what.contains("'bad'"), "{what}"),
+        Err(e @ LearnerError::Demo { .. }) => assert!(e.to_string().contains("demo 'bad'"), "{e}"),
         other => panic!("{:?}", other.map(|_| ())),
     }
 }

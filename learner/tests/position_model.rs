@@ -4,6 +4,7 @@
 use learner::demo::{preprocess, RawDemo};
 use learner::position::{self, certify, Refine, TrainOptions, VelocityField};
 use learner::sdp::{max_eig, min_eig};
+use learner::LearnerError;
 
 /// Demos of a curved motion whose Euclidean distance to the goal first *grows*: start at
 /// (1, 0) + offset, swing out to about (1.3, 1.2), then come into the origin.
@@ -157,16 +158,17 @@ fn bad_input_gives_clear_errors() {
     // NaN sample
     one[0].x[17][1] = f64::NAN;
     let e = preprocess(one).unwrap_err().to_string();
-    assert!(e.contains("swing 0, sample 17"), "{e}");
+    assert!(e.contains("demo 'swing 0', sample 17"), "{e}");
     // mismatched dimensions
     let mut mix = swing_demos(2, false);
     mix[1] = swing_demos(1, true).remove(0);
     mix[1].name = "three-d".into();
     let e = preprocess(mix).unwrap_err().to_string();
-    assert!(e.contains("three-d, sample 0") && e.contains("dimension 3"), "{e}");
+    assert!(e.contains("demo 'three-d', sample 0") && e.contains("dimension 3"), "{e}");
     // bad settings
-    let e = position::train(&s2, &TrainOptions { gamma: -1.0, ..TrainOptions::default() })
-        .unwrap_err()
-        .to_string();
-    assert!(e.contains("gamma"), "{e}");
+    let e = position::train(&s2, &TrainOptions { gamma: -1.0, ..TrainOptions::default() }).unwrap_err();
+    assert!(
+        matches!(&e, LearnerError::Setting { setting: "position gamma", value, .. } if value == "-1"),
+        "{e}"
+    );
 }

@@ -14,7 +14,7 @@
 
 use super::{chol, exp_shortcut, log_sum_exp, mahal_d, Gmm, LN_2PI};
 use crate::dim::{Dim, Dynamic, Fixed};
-use crate::error::{LearnerError, Result};
+use crate::error::{DataProblem, LearnerError, Result};
 use nalgebra::{DMatrix, DVector};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -54,32 +54,35 @@ pub struct EmFit {
     pub iterations: usize,
 }
 
+/// A data error of EM itself (callers replace `fit` with what they fit).
+fn em_data(problem: DataProblem) -> LearnerError {
+    LearnerError::Data { fit: "EM".into(), problem }
+}
+
 /// Validate data for EM and return the per-dimension variance.
 pub(super) fn check_data(data: &DMatrix<f64>, k: usize) -> Result<Vec<f64>> {
     let (n, d) = data.shape();
     if k == 0 {
-        return Err(LearnerError::InvalidSetting { what: "EM: K must be at least 1".into() });
+        return Err(LearnerError::setting("EM k", k, "at least 1"));
     }
     if n == 0 || d == 0 {
-        return Err(LearnerError::InvalidData { what: format!("EM: empty data ({n} × {d})") });
+        return Err(em_data(DataProblem::Empty { rows: n, cols: d }));
     }
     for r in 0..n {
         for c in 0..d {
             if !data[(r, c)].is_finite() {
-                return Err(LearnerError::InvalidData {
-                    what: format!("EM: sample {r}, dimension {c} is {}", data[(r, c)]),
-                });
+                return Err(em_data(DataProblem::NonFinite { sample: r, dim: c, value: data[(r, c)] }));
             }
         }
     }
     let n_params = k * (d + d * (d + 1) / 2 + 1) - 1;
     if n < n_params {
-        return Err(LearnerError::InvalidData {
-            what: format!(
-                "EM: {n} samples are fewer than the {n_params} parameters of a {k}-component \
-                 GMM in {d} dimensions; use fewer components or more data"
-            ),
-        });
+        return Err(em_data(DataProblem::FewerSamplesThanParameters {
+            samples: n,
+            params: n_params,
+            k,
+            dim: d,
+        }));
     }
     let mut var = vec![0.0; d];
     for c in 0..d {
@@ -88,9 +91,7 @@ pub(super) fn check_data(data: &DMatrix<f64>, k: usize) -> Result<Vec<f64>> {
         let v = col.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
         let scale = col.iter().map(|x| x.abs()).fold(0.0, f64::max).max(1e-300);
         if v <= (1e-12 * scale).powi(2) {
-            return Err(LearnerError::InvalidData {
-                what: format!("EM: dimension {c} has zero variance (every sample is {mean})"),
-            });
+            return Err(em_data(DataProblem::ZeroVariance { dim: c, value: mean }));
         }
         var[c] = v;
     }
@@ -99,9 +100,7 @@ pub(super) fn check_data(data: &DMatrix<f64>, k: usize) -> Result<Vec<f64>> {
     rows.sort();
     rows.dedup();
     if rows.len() < k {
-        return Err(LearnerError::InvalidData {
-            what: format!("EM: K = {k} exceeds the {} distinct samples", rows.len()),
-        });
+        return Err(em_data(DataProblem::TooFewDistinct { k, distinct: rows.len() }));
     }
     Ok(var)
 }
@@ -110,9 +109,9 @@ pub(super) fn check_data(data: &DMatrix<f64>, k: usize) -> Result<Vec<f64>> {
 pub fn fit_em(data: &DMatrix<f64>, opts: &EmOptions) -> Result<EmFit> {
     let var = check_data(data, opts.k)?;
     if opts.restarts == 0 || opts.max_iter == 0 {
-        return Err(LearnerError::InvalidSetting {
-            what: "EM: restarts and max_iter must be at least 1".into(),
-        });
+        let (setting, value) =
+            if opts.restarts == 0 { ("EM restarts", opts.restarts) } else { ("EM max_iter", opts.max_iter) };
+        return Err(LearnerError::setting(setting, value, "at least 1"));
     }
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let mut best: Option<EmFit> = None;
@@ -299,9 +298,7 @@ fn em_from_d<D: Dim>(
             }
         }
         if !ll.is_finite() {
-            return Err(LearnerError::InvalidData {
-                what: "EM: log-likelihood became non-finite (data too degenerate for K)".into(),
-            });
+            return Err(em_data(DataProblem::Degenerate));
         }
         if (ll - prev) / (n as f64) < opts.tol && it > 0 {
             break;

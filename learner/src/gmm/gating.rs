@@ -35,9 +35,15 @@ impl Gating {
     pub fn new(priors: &[f64], means: &[DVector<f64>], covs: &[DMatrix<f64>]) -> Result<Self> {
         let k = priors.len();
         if k == 0 || means.len() != k || covs.len() != k {
-            return Err(LearnerError::InvalidData {
-                what: format!("gating: {k} priors, {} means, {} covariances", means.len(), covs.len()),
-            });
+            return Err(LearnerError::model(
+                "gating",
+                "priors, means, covariances",
+                format!(
+                    "{k} priors, {} means, {} covariances (need as many, at least 1)",
+                    means.len(),
+                    covs.len()
+                ),
+            ));
         }
         let d = means[0].len();
         let mut log_c = Vec::with_capacity(k);
@@ -45,17 +51,21 @@ impl Gating {
         let mut l = Vec::with_capacity(k * d * d);
         for i in 0..k {
             if means[i].len() != d || covs[i].nrows() != d || covs[i].ncols() != d {
-                return Err(LearnerError::InvalidData {
-                    what: format!("gating component {i}: dimension differs from component 0 ({d})"),
-                });
+                return Err(LearnerError::model(
+                    "gating",
+                    format!("component {i}"),
+                    format!("dimension differs from component 0 ({d})"),
+                ));
             }
-            let (li, logdet) = chol(&covs[i]).ok_or_else(|| LearnerError::InvalidData {
-                what: format!("gating component {i}: covariance is not positive definite"),
+            let (li, logdet) = chol(&covs[i]).ok_or_else(|| {
+                LearnerError::model("gating", format!("component {i}"), "covariance is not positive definite")
             })?;
             if !(priors[i] > 0.0) {
-                return Err(LearnerError::InvalidData {
-                    what: format!("gating component {i}: prior {} must be > 0", priors[i]),
-                });
+                return Err(LearnerError::model(
+                    "gating",
+                    format!("component {i}"),
+                    format!("prior {} must be > 0", priors[i]),
+                ));
             }
             log_c.push(priors[i].ln() - 0.5 * logdet);
             mu.extend(means[i].iter());

@@ -10,7 +10,7 @@
 //! - [`Gmm`]: priors `π`, means `μ`, covariances `Σ` (public fields, validated by [`Gmm::new`]).
 //! - [`fit_em`] with [`EmOptions`]: rows of a `samples × dim` matrix, k-means++ seeded from a
 //!   ChaCha RNG, log-space E-step, covariance regularisation, restarts keeping the best
-//!   log-likelihood. Degenerate data gives [`LearnerError::InvalidData`] (non-finite sample,
+//!   log-likelihood. Degenerate data gives [`LearnerError::Data`] (non-finite sample,
 //!   zero variance in a dimension, fewer samples than parameters, K above the distinct points).
 //! - [`Gating`]: `h(x)` over an input block, allocation-free ([`Gating::weights_into`]).
 //! - [`Gmr`]: the conditional expectation, exposing the local linear maps `A_k`, `b_k`.
@@ -110,34 +110,33 @@ impl Gmm {
     /// Check the constraints of the paper's Eqs. 20–22 and matching shapes.
     pub fn validate(&self) -> Result<()> {
         let k = self.priors.len();
-        let bad = |what: String| Err(LearnerError::InvalidData { what });
+        let bad = |part: String, problem: String| Err(LearnerError::model("GMM", part, problem));
         if k == 0 {
-            return bad("GMM has no components".into());
+            return bad("priors".into(), "no components".into());
         }
         if self.means.len() != k || self.covs.len() != k {
-            return bad(format!(
-                "GMM has {k} priors but {} means and {} covariances",
-                self.means.len(),
-                self.covs.len()
-            ));
+            return bad(
+                "means, covariances".into(),
+                format!("{} means and {} covariances for {k} priors", self.means.len(), self.covs.len()),
+            );
         }
         let d = self.means[0].len();
         if self.priors.iter().any(|p| !(0.0..=1.0).contains(p)) {
-            return bad(format!("GMM priors must lie in [0, 1], got {:?}", self.priors));
+            return bad("priors".into(), format!("{:?} must lie in [0, 1]", self.priors));
         }
         let s: f64 = self.priors.iter().sum();
         if (s - 1.0).abs() > 1e-6 {
-            return bad(format!("GMM priors sum to {s}, not 1"));
+            return bad("priors".into(), format!("sum to {s}, not 1"));
         }
         for (i, (m, c)) in self.means.iter().zip(&self.covs).enumerate() {
             if m.len() != d || c.nrows() != d || c.ncols() != d {
-                return bad(format!("GMM component {i}: dimension differs from component 0 ({d})"));
+                return bad(format!("component {i}"), format!("dimension differs from component 0 ({d})"));
             }
             if m.iter().chain(c.iter()).any(|v| !v.is_finite()) {
-                return bad(format!("GMM component {i} has non-finite mean or covariance"));
+                return bad(format!("component {i}"), "non-finite mean or covariance".into());
             }
             if chol(c).is_none() {
-                return bad(format!("GMM component {i}: covariance is not positive definite"));
+                return bad(format!("component {i}"), "covariance is not positive definite".into());
             }
         }
         Ok(())
@@ -184,9 +183,11 @@ impl Gmm {
     /// Gating weights `h_k(x)` of the marginal over the `input` block of dimensions.
     pub fn gating(&self, input: Range<usize>) -> Result<Gating> {
         if input.end > self.dim() || input.is_empty() {
-            return Err(LearnerError::InvalidSetting {
-                what: format!("gating input block {input:?} outside the GMM dimension {}", self.dim()),
-            });
+            return Err(LearnerError::setting(
+                "gating input block",
+                format!("{input:?}"),
+                format!("a non-empty range within the GMM dimension {}", self.dim()),
+            ));
         }
         let priors: Vec<f64> = self.priors.clone();
         let means: Vec<DVector<f64>> =
@@ -202,9 +203,11 @@ impl Gmm {
     /// The GMR conditional expectation of the `output` block given the `input` block.
     pub fn gmr(&self, input: Range<usize>, output: Range<usize>) -> Result<Gmr> {
         if output.end > self.dim() || output.is_empty() {
-            return Err(LearnerError::InvalidSetting {
-                what: format!("GMR output block {output:?} outside the GMM dimension {}", self.dim()),
-            });
+            return Err(LearnerError::setting(
+                "GMR output block",
+                format!("{output:?}"),
+                format!("a non-empty range within the GMM dimension {}", self.dim()),
+            ));
         }
         let gating = self.gating(input.clone())?;
         let (di, dout) = (input.len(), output.len());
@@ -214,8 +217,8 @@ impl Gmm {
             let c = &self.covs[k];
             let sxx = c.slice((input.start, input.start), (di, di)).into_owned();
             let syx = c.slice((output.start, input.start), (dout, di)).into_owned();
-            let inv = sxx.try_inverse().ok_or_else(|| LearnerError::InvalidData {
-                what: format!("GMR: input covariance of component {k} is singular"),
+            let inv = sxx.try_inverse().ok_or_else(|| {
+                LearnerError::model("GMR", format!("component {k}"), "input covariance is singular")
             })?;
             let ak = syx * inv;
             let mx = self.means[k].rows(input.start, di).into_owned();

@@ -61,6 +61,41 @@ pub struct OrientationCertificate {
     pub ok: bool,
 }
 
+impl OrientationCertificate {
+    /// One line saying which certificate checks failed (or that all passed).
+    pub fn summary(&self) -> String {
+        let c = self;
+        let mut fails = Vec::new();
+        let worst = c.lmi_max_eig.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        if !(worst < 0.0) {
+            fails.push(format!("coupled LMI λ_max = {worst:e} ≥ 0"));
+        }
+        if !(c.gamma_o > 0.0) {
+            fails.push(format!("γ_o = {:e} ≤ 0", c.gamma_o));
+        }
+        if !(c.m_o_min_eig > 0.0) {
+            fails.push(format!("λ_min(M_o) = {:e}", c.m_o_min_eig));
+        }
+        if c.a_q_sym_min_eig.iter().any(|&v| !(v > 0.0)) {
+            fails.push("sym(A_q) not positive definite".into());
+        }
+        if c.starts_converged != c.starts_total {
+            fails.push(format!("{}/{} far starts converged", c.starts_converged, c.starts_total));
+        }
+        if !(c.max_norm_deviation < CERT_NORM_TOLERANCE) {
+            fails.push(format!("norm drift {:e}", c.max_norm_deviation));
+        }
+        if fails.is_empty() {
+            format!(
+                "ok: max LMI eigenvalue {worst:.3e}, γ_o = {:.3e}, {}/{} starts converged ({} in the certified basin)",
+                c.gamma_o, c.starts_converged, c.starts_total, c.starts_in_basin
+            )
+        } else {
+            fails.join("; ")
+        }
+    }
+}
+
 /// A certificate with nothing checked yet (`ok` false).
 pub(super) fn empty_certificate() -> OrientationCertificate {
     OrientationCertificate {
@@ -171,35 +206,7 @@ impl OrientationModel {
 
     /// One line saying which certificate checks failed (or that all passed).
     pub fn certificate_summary(&self) -> String {
-        let c = &self.certificate;
-        let mut fails = Vec::new();
-        let worst = c.lmi_max_eig.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        if !(worst < 0.0) {
-            fails.push(format!("coupled LMI λ_max = {worst:e} ≥ 0"));
-        }
-        if !(c.gamma_o > 0.0) {
-            fails.push(format!("γ_o = {:e} ≤ 0", c.gamma_o));
-        }
-        if !(c.m_o_min_eig > 0.0) {
-            fails.push(format!("λ_min(M_o) = {:e}", c.m_o_min_eig));
-        }
-        if c.a_q_sym_min_eig.iter().any(|&v| !(v > 0.0)) {
-            fails.push("sym(A_q) not positive definite".into());
-        }
-        if c.starts_converged != c.starts_total {
-            fails.push(format!("{}/{} far starts converged", c.starts_converged, c.starts_total));
-        }
-        if !(c.max_norm_deviation < CERT_NORM_TOLERANCE) {
-            fails.push(format!("norm drift {:e}", c.max_norm_deviation));
-        }
-        if fails.is_empty() {
-            format!(
-                "ok: max LMI eigenvalue {worst:.3e}, γ_o = {:.3e}, {}/{} starts converged ({} in the certified basin)",
-                c.gamma_o, c.starts_converged, c.starts_total, c.starts_in_basin
-            )
-        } else {
-            fails.join("; ")
-        }
+        self.certificate.summary()
     }
 }
 

@@ -11,7 +11,7 @@
 //! ```
 
 use super::OrientationModel;
-use crate::error::{LearnerError, Result};
+use crate::error::{FileProblem, LearnerError, Result};
 
 /// Format tag of a serialised orientation model.
 pub const FORMAT: &str = "cdsp-orientation";
@@ -22,18 +22,19 @@ impl OrientationModel {
     /// Serialise to JSON.
     pub fn to_json(&self) -> Result<String> {
         serde_json::to_string_pretty(self)
-            .map_err(|e| LearnerError::InvalidData { what: format!("orientation model: {e}") })
+            .map_err(|e| LearnerError::model("orientation model", "JSON", e.to_string()))
     }
 
     /// Parse from JSON (format and version checked, gating rebuilt).
     pub fn from_json(s: &str, path: &str) -> Result<Self> {
+        let bf = |problem: FileProblem| LearnerError::file(path, problem);
         let mut m: OrientationModel = serde_json::from_str(s)
-            .map_err(|e| LearnerError::BadFile { path: path.into(), what: e.to_string() })?;
-        if m.format != FORMAT || m.version != VERSION {
-            return Err(LearnerError::BadFile {
-                path: path.into(),
-                what: format!("format {} v{} is not {FORMAT} v{VERSION}", m.format, m.version),
-            });
+            .map_err(|e| bf(FileProblem::Malformed { what: "orientation model", detail: e.to_string() }))?;
+        if m.format != FORMAT {
+            return Err(bf(FileProblem::WrongFormat { expected: FORMAT }));
+        }
+        if m.version != VERSION {
+            return Err(bf(FileProblem::UnsupportedVersion { version: m.version.into(), newest: VERSION }));
         }
         m.rebuild()?;
         Ok(m)

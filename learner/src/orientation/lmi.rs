@@ -8,7 +8,7 @@
 //! condition of `V` and the bounds `M ⪯ 10³ I`, `p ≤ 10⁴`, `t ≤ 1`.
 
 use super::OrientationOptions;
-use crate::error::{LearnerError, Result};
+use crate::error::{LearnerError, Result, SolverProblem};
 use crate::sdp::{min_eig, LinExpr, MatVar, SdpBuilder, SdpSettings, SymExpr, Var};
 use nalgebra::DMatrix;
 
@@ -170,11 +170,7 @@ pub(super) fn metric_step(
     let sol = b.solve(settings)?;
     let t_val = sol.value(&LinExpr::var(t, 1.0));
     if t_val < 0.0 {
-        return Err(LearnerError::Solver {
-            what: format!(
-                "orientation metric step: no metric keeps the current A_k feasible (margin {t_val:e})"
-            ),
-        });
+        return Err(LearnerError::Solver { problem: SolverProblem::NoFeasibleMetric { margin: t_val } });
     }
     Ok((sol.sym(&m), sol.value(&LinExpr::var(p, 1.0))))
 }

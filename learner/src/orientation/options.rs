@@ -94,26 +94,30 @@ impl Default for CertificateOptions {
 
 /// Refuse settings the learner or its certificate cannot work with.
 pub(super) fn check_options(o: &OrientationOptions) -> Result<()> {
-    let bad = |what: String| Err(LearnerError::InvalidSetting { what });
+    let bad = |setting, value: &dyn std::fmt::Display, expected: &str| {
+        Err(LearnerError::setting(setting, value, expected))
+    };
     if o.k == 0 {
-        return bad("orientation: k must be at least 1".into());
+        return bad("orientation k", &o.k, "at least 1");
     }
     if !(o.kappa > 0.0 && o.kappa < 0.75) {
-        return bad(format!(
-            "orientation: kappa = {} must be in (0, 0.75) for 180° starts to be certified",
-            o.kappa
-        ));
+        return bad("orientation kappa", &o.kappa, "in (0, 0.75) for 180° starts to be certified");
     }
     if !(o.epsilon > 0.0 && o.epsilon.is_finite()) {
-        return bad(format!("orientation: epsilon = {} must be positive", o.epsilon));
+        return bad("orientation epsilon", &o.epsilon, "a finite margin > 0");
     }
     if !(o.prox >= 0.0) {
-        return bad(format!("orientation: prox = {} must be >= 0", o.prox));
+        return bad("orientation prox", &o.prox, "a ridge weight >= 0");
     }
-    if o.certificate.starts == 0
-        || !(o.certificate.max_angle_deg > 0.0 && o.certificate.max_angle_deg < 180.0)
-    {
-        return bad("orientation certificate: need starts >= 1 and 0 < max_angle_deg < 180".into());
+    if o.certificate.starts == 0 {
+        return bad("orientation certificate starts", &o.certificate.starts, "at least 1");
+    }
+    if !(o.certificate.max_angle_deg > 0.0 && o.certificate.max_angle_deg < 180.0) {
+        return bad(
+            "orientation certificate max_angle_deg",
+            &o.certificate.max_angle_deg,
+            "in (0, 180) (at 180° the goal's sign is ambiguous)",
+        );
     }
     Ok(())
 }

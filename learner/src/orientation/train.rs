@@ -17,7 +17,7 @@ use super::lmi::{a_step, metric_step};
 use super::options::check_options;
 use super::refine::refine;
 use super::{OrientationModel, OrientationOptions, FORMAT, VERSION};
-use crate::error::{LearnerError, Result};
+use crate::error::{DemoProblem, LearnerError, Result};
 use crate::gmm::{fit_em, EmOptions, Gmm};
 use crate::orientation_demo::OrientationDemo;
 use crate::quat;
@@ -26,11 +26,11 @@ use nalgebra::{DMatrix, DVector};
 
 /// Learn an orientation model from demonstrations (each with its own goal: the dynamics are
 /// expressed relative to the goal). Fails with a clear error on bad settings or data, and with
-/// [`LearnerError::Certificate`] if the trained model does not pass its certificate.
+/// [`LearnerError::OrientationCertificate`] if the trained model does not pass its certificate.
 pub fn train(demos: &[OrientationDemo], opts: &OrientationOptions) -> Result<OrientationModel> {
     let model = train_unchecked(demos, opts)?;
     if !model.certificate.ok {
-        return Err(LearnerError::Certificate { what: model.certificate_summary() });
+        return Err(LearnerError::OrientationCertificate(Box::new(model.certificate)));
     }
     Ok(model)
 }
@@ -40,19 +40,24 @@ pub fn train(demos: &[OrientationDemo], opts: &OrientationOptions) -> Result<Ori
 pub fn train_unchecked(demos: &[OrientationDemo], opts: &OrientationOptions) -> Result<OrientationModel> {
     check_options(opts)?;
     if demos.is_empty() {
-        return Err(LearnerError::InvalidData { what: "orientation training: no demonstrations".into() });
+        return Err(LearnerError::NoDemos { learner: "orientation training" });
     }
     for (i, d) in demos.iter().enumerate() {
-        if d.len() < 3
-            || d.q.len() != d.omega.len()
-            || d.q.len() != d.omega_dot.len()
-            || d.times.len() != d.q.len()
-        {
-            return Err(LearnerError::InvalidData {
-                what: format!(
-                    "orientation demo {i}: inconsistent lengths (use OrientationDemo::from_quaternions)"
-                ),
-            });
+        // Demos built by OrientationDemo::from_quaternions are consistent; these are hand-made.
+        let name = format!("orientation demo {i}");
+        let n = d.q.len();
+        for (counted, got) in [
+            ("angular velocities", d.omega.len()),
+            ("accelerations", d.omega_dot.len()),
+            ("times", d.times.len()),
+        ] {
+            if got != n {
+                let problem = DemoProblem::Lengths { counted, got, per: "quaternions", expected: n };
+                return Err(LearnerError::demo(&name, None, problem));
+            }
+        }
+        if n < 3 {
+            return Err(LearnerError::demo(&name, None, DemoProblem::TooFewSamples { got: n, need: 3 }));
         }
     }
     let tau = demos.iter().map(|d| d.duration()).sum::<f64>() / demos.len() as f64;
@@ -98,9 +103,9 @@ pub fn train_unchecked(demos: &[OrientationDemo], opts: &OrientationOptions) -> 
         },
     )
     .map_err(|e| match e {
-        LearnerError::InvalidData { what } => LearnerError::InvalidData {
-            what: format!("orientation GMM on [ω; e; ω̇] ({n} samples): {what}"),
-        },
+        LearnerError::Data { problem, .. } => {
+            LearnerError::Data { fit: format!("orientation GMM on [ω; e; ω̇] ({n} samples)"), problem }
+        }
         other => other,
     })?;
     let gating = em.gmm.gating(0..6)?;
@@ -272,8 +277,8 @@ fn consistent_gmm(g: &Gmm, a_scaled: &[DMatrix<f64>], tau: f64) -> Result<Gmm> {
         // conditional covariance of ω̇ given z from EM, kept as the residual
         let s_yz = cov.slice((6, 0), (3, 6)).into_owned();
         let s_yy = cov.slice((6, 6), (3, 3)).into_owned();
-        let s_z_inv = s_z.clone().try_inverse().ok_or_else(|| LearnerError::InvalidData {
-            what: format!("orientation GMM component {kk}: Σ_z is singular"),
+        let s_z_inv = s_z.clone().try_inverse().ok_or_else(|| {
+            LearnerError::model("orientation GMM", format!("component {kk}"), "Σ_z is singular")
         })?;
         let mut resid = &s_yy - &s_yz * &s_z_inv * s_yz.transpose();
         resid = (&resid + resid.transpose()) * 0.5;

@@ -7,7 +7,7 @@
 //! construction and `A_k = M⁻¹ Y_k`.
 
 use super::scaling::Norm;
-use crate::error::{LearnerError, Result};
+use crate::error::{LearnerError, Result, SolverProblem};
 use crate::sdp::{LinExpr, MatVar, SdpBuilder, SdpSettings, SymExpr};
 use nalgebra::DMatrix;
 
@@ -79,7 +79,7 @@ impl<'a> Convex<'a> {
         let inv = mv
             .clone()
             .try_inverse()
-            .ok_or_else(|| LearnerError::Solver { what: "learned M_p is singular".into() })?;
+            .ok_or(LearnerError::Solver { problem: SolverProblem::SingularMetric })?;
         let a = ys.iter().map(|y| &inv * sol.mat(y)).collect();
         Ok((mv, a))
     }

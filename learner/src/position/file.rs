@@ -16,7 +16,7 @@
 //! ```
 
 use super::{Certificate, PositionModel};
-use crate::error::{LearnerError, Result};
+use crate::error::{FileProblem, LearnerError, Result};
 use crate::model_file::{self, Envelope};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -56,25 +56,28 @@ pub fn to_json(model: &PositionModel, cert: &Certificate) -> String {
 
 /// Parse a model file's text; `name` is used in errors.
 pub fn from_json(name: &str, text: &str) -> Result<(PositionModel, Certificate)> {
-    let bf = |w: String| LearnerError::BadFile { path: name.into(), what: w };
-    let body: Body = FILE.from_json(name, text, |ver, b: &Body| {
+    let bf = |problem: FileProblem| LearnerError::file(name, problem);
+    let body: Body = FILE.from_json(name, text, |version, b: &Body| {
         let warp = b.model.warp.as_ref();
-        if ver == 1 && warp.is_some() {
-            return Err("a version 1 file cannot carry a warp".into());
+        if version == 1 && warp.is_some() {
+            return Err(FileProblem::VersionCannotCarry { version, feature: "a warp" });
         }
-        if ver < 3 && warp.is_some_and(|w| w.has_axis_widths()) {
-            return Err(format!("a version {ver} file cannot carry per-axis warp widths (axis_sigma)"));
+        if version < 3 && warp.is_some_and(|w| w.has_axis_widths()) {
+            return Err(FileProblem::VersionCannotCarry {
+                version,
+                feature: "per-axis warp widths (axis_sigma)",
+            });
         }
         let needed = file_version(&b.model);
-        if ver != needed {
-            return Err(format!("version {ver} does not match the content (a version {needed} model)"));
+        if version != needed {
+            return Err(FileProblem::VersionMismatch { version, needed });
         }
         Ok(())
     })?;
     let (mut model, certificate) = (body.model, body.certificate);
-    model.rebuild().map_err(|e| bf(e.to_string()))?;
+    model.rebuild().map_err(|e| bf(FileProblem::InvalidModel(Box::new(e))))?;
     if !certificate.ok {
-        return Err(bf("the stored certificate is not ok; refusing to load an unverified model".into()));
+        return Err(bf(FileProblem::Uncertified));
     }
     Ok((model, certificate))
 }

@@ -38,7 +38,7 @@
 //! eigenvalue of `M_p` (must be > 0), the equilibrium residual `max ‖A_k x* + b_k‖`, and RK4
 //! rollouts from a ring (d = 2) or sphere (d ≥ 3) of starts at twice the data radius that must
 //! all reach the goal. [`train`] never returns a model that fails it
-//! ([`LearnerError::Certificate`](crate::LearnerError::Certificate)).
+//! ([`LearnerError::PositionCertificate`](crate::LearnerError::PositionCertificate)).
 //!
 //! ```no_run
 //! use learner::{demo, position};

@@ -116,43 +116,47 @@ impl PositionModel {
     pub fn rebuild(&mut self) -> Result<()> {
         let d = self.goal.len();
         let k = self.priors.len();
-        let bad = |w: String| LearnerError::InvalidData { what: format!("position model: {w}") };
+        let bad = |part: &str, problem: String| LearnerError::model("position model", part, problem);
         if d == 0 || k == 0 {
-            return Err(bad("empty goal or no components".into()));
+            return Err(bad(
+                "goal and priors",
+                format!("{d} goal coordinates and {k} components; need both ≥ 1"),
+            ));
         }
-        if self.a.len() != k || self.b.len() != k || self.means.len() != k || self.covariances.len() != k {
-            return Err(bad(format!("{k} priors but a/b/means/covariances of other lengths")));
+        let lens = [self.a.len(), self.b.len(), self.means.len(), self.covariances.len()];
+        if lens.iter().any(|&n| n != k) {
+            return Err(bad("a, b, means, covariances", format!("lengths {lens:?} for {k} priors")));
         }
         if self.m_p.len() != d || self.m_p.iter().any(|r| r.len() != d) {
-            return Err(bad(format!("M_p is not {d}×{d}")));
+            return Err(bad("M_p", format!("is not {d}×{d}")));
         }
         let gmm = self.gmm();
         if gmm.dim() != 2 * d {
-            return Err(bad(format!("joint GMM has dimension {}, expected {}", gmm.dim(), 2 * d)));
+            return Err(bad("joint GMM", format!("has dimension {}, expected {}", gmm.dim(), 2 * d)));
         }
         gmm.validate()?;
         let gating = gmm.gating(0..d)?;
         let mut af = Vec::with_capacity(k * d * d);
         for ak in &self.a {
             if ak.len() != d || ak.iter().any(|r| r.len() != d) {
-                return Err(bad(format!("an A_k is not {d}×{d}")));
+                return Err(bad("A_k", format!("is not {d}×{d}")));
             }
             for c in 0..d {
                 af.extend(ak.iter().map(|r| r[c]));
             }
         }
         if af.iter().chain(self.goal.iter()).any(|v| !v.is_finite()) || !self.gamma.is_finite() {
-            return Err(bad("non-finite parameter".into()));
+            return Err(bad("goal, gamma, A_k", "a parameter is not finite".into()));
         }
         if let Some(w) = &mut self.warp {
             w.prepare();
         }
         if let Some(w) = &self.warp {
-            w.validate().map_err(bad)?;
+            w.validate()?;
             if w.d != d
                 || w.centre.iter().zip(&self.goal).any(|(c, g)| (c - g).abs() > 1e-9 * (1.0 + g.abs()))
             {
-                return Err(bad("the warp is not centred on the goal (it must fix x*)".into()));
+                return Err(bad("warp", "not centred on the goal (it must fix x*)".into()));
             }
         }
         self.fast = Some(Fast { gating, a: af });

@@ -77,21 +77,23 @@ impl Default for TrainOptions {
 
 /// Refuse settings no stage can work with (K must be explicit here).
 pub(super) fn check_opts(opts: &TrainOptions) -> Result<()> {
-    let bad = |w: String| Err(LearnerError::InvalidSetting { what: w });
+    let bad = |setting, value: &dyn std::fmt::Display, expected: String| {
+        Err(LearnerError::setting(setting, value, expected))
+    };
     if opts.k == 0 {
-        return bad("k must be at least 1 (k = 0 means automatic only in `train`)".into());
+        return bad("position k", &opts.k, "at least 1 (k = 0 means automatic only in `train`)".into());
     }
     if opts.k > STACK_K * 4 {
-        return bad(format!("k = {} is unreasonably large (at most {})", opts.k, STACK_K * 4));
+        return bad("position k", &opts.k, format!("at most {}", STACK_K * 4));
     }
     if !(opts.gamma > 0.0 && opts.gamma.is_finite()) {
-        return bad(format!("gamma must be > 0, got {}", opts.gamma));
+        return bad("position gamma", &opts.gamma, "a finite rate > 0".into());
     }
     if !(opts.eps > 0.0) {
-        return bad(format!("eps must be > 0, got {}", opts.eps));
+        return bad("position eps", &opts.eps, "a margin > 0".into());
     }
     if opts.samples_per_demo < 3 {
-        return bad("samples_per_demo must be at least 3".into());
+        return bad("position samples_per_demo", &opts.samples_per_demo, "at least 3".into());
     }
     Ok(())
 }

@@ -58,8 +58,9 @@ pub(super) fn em_on(n: &Norm, opts: &TrainOptions) -> Result<Gmm> {
         seed: opts.seed,
     };
     fit_em(&data, &em).map(|f| f.gmm).map_err(|e| match e {
-        LearnerError::InvalidData { what } => LearnerError::InvalidData {
-            what: format!("{what} (K = {} on {} training samples)", opts.k, n.x.len()),
+        LearnerError::Data { problem, .. } => LearnerError::Data {
+            fit: format!("GMM on [x; ẋ] (K = {}, {} training samples)", opts.k, n.x.len()),
+            problem,
         },
         e => e,
     })
@@ -131,9 +132,7 @@ struct Staged {
 fn convex_stage(set: &DemoSet, opts: &TrainOptions, bound: f64) -> Result<Staged> {
     check_opts(opts)?;
     if set.dim() > 16 {
-        return Err(LearnerError::InvalidSetting {
-            what: format!("dimension {} > 16 is not supported", set.dim()),
-        });
+        return Err(LearnerError::setting("position dimension", set.dim(), "at most 16"));
     }
     let n = normalise(set, opts.samples_per_demo)?;
     let gmm = em_on(&n, opts)?;
@@ -252,17 +251,7 @@ struct Uncertified {
 fn finish(u: Uncertified, set: &DemoSet, opts: &TrainOptions) -> Result<TrainReport> {
     let certificate = certify(&u.model, u.radius, u.duration, opts.far_starts);
     if !certificate.ok {
-        return Err(LearnerError::Certificate {
-            what: format!(
-                "LMI max eigenvalues {:?}, min eig M_p {:.3e}, equilibrium residual {:.3e}, \
-                 far starts converged {}/{}",
-                certificate.lmi_max_eig,
-                certificate.m_p_min_eig,
-                certificate.equilibrium_residual,
-                certificate.far_starts_converged,
-                certificate.far_starts_total
-            ),
-        });
+        return Err(LearnerError::PositionCertificate(Box::new(certificate)));
     }
     Ok(TrainReport {
         model: u.model,

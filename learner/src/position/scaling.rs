@@ -9,7 +9,7 @@
 
 use super::PositionModel;
 use crate::demo::DemoSet;
-use crate::error::{LearnerError, Result};
+use crate::error::{DataProblem, LearnerError, Result};
 use crate::gmm::Gmm;
 use nalgebra::{DMatrix, DVector};
 
@@ -33,7 +33,7 @@ pub(super) fn normalise(set: &DemoSet, per_demo: usize) -> Result<Norm> {
     let d = set.dim();
     let radius = set.radius();
     if !(radius > 0.0) {
-        return Err(LearnerError::InvalidData { what: "demos never leave the goal".into() });
+        return Err(LearnerError::Data { fit: "position training".into(), problem: DataProblem::NoExtent });
     }
     let duration =
         set.demos.iter().map(|dm| dm.t[dm.len() - 1] - dm.t[0]).sum::<f64>() / set.demos.len() as f64;

@@ -41,6 +41,7 @@ mod layer;
 
 pub use layer::Layer;
 
+use crate::error::{LearnerError, Result};
 use fast::{FastCache, FastWarp};
 use serde::{Deserialize, Serialize};
 
@@ -161,17 +162,17 @@ impl Warp {
         self.layers.iter().all(|l| l.w.iter().all(|&w| w == 0.0))
     }
 
-    /// Check shapes and finiteness; `what` names the problem.
-    pub fn validate(&self) -> std::result::Result<(), String> {
+    /// Check shapes and finiteness ([`LearnerError::Model`] naming the layer).
+    pub fn validate(&self) -> Result<()> {
+        let bad = |part: String, problem: String| LearnerError::model("warp", part, problem);
         if !(2..=3).contains(&self.d) || self.centre.len() != self.d {
-            return Err(format!(
-                "warp: dimension {} (2 or 3 supported) with a centre of length {}",
-                self.d,
-                self.centre.len()
+            return Err(bad(
+                "dimension".into(),
+                format!("{} (2 or 3 supported) with a centre of length {}", self.d, self.centre.len()),
             ));
         }
         if !(self.scale > 0.0 && self.scale.is_finite()) {
-            return Err(format!("warp: scale {} must be > 0", self.scale));
+            return Err(bad("scale".into(), format!("{} must be > 0", self.scale)));
         }
         for (i, l) in self.layers.iter().enumerate() {
             let n: usize = l.axes.iter().map(|a| a.len()).product();
@@ -180,26 +181,28 @@ impl Warp {
                 || l.axes.iter().any(|a| a.is_empty() || a.len() > MAX_PER_AXIS)
                 || n != l.w.len()
             {
-                return Err(format!(
-                    "warp layer {i}: coordinate {}, {} axes of sizes {:?} (1..={MAX_PER_AXIS} each) for {} weights",
-                    l.j,
-                    l.axes.len(),
-                    l.axes.iter().map(|a| a.len()).collect::<Vec<_>>(),
-                    l.w.len()
+                return Err(bad(
+                    format!("layer {i}"),
+                    format!(
+                        "coordinate {}, {} axes of sizes {:?} (1..={MAX_PER_AXIS} each) for {} weights",
+                        l.j,
+                        l.axes.len(),
+                        l.axes.iter().map(|a| a.len()).collect::<Vec<_>>(),
+                        l.w.len()
+                    ),
                 ));
             }
             if !l.axis_sigma.is_empty() && l.axis_sigma.len() != l.axes.len() {
-                return Err(format!(
-                    "warp layer {i}: {} bump widths for {} axes",
-                    l.axis_sigma.len(),
-                    l.axes.len()
+                return Err(bad(
+                    format!("layer {i}"),
+                    format!("{} bump widths for {} axes", l.axis_sigma.len(), l.axes.len()),
                 ));
             }
             if !(l.sigma > 0.0)
                 || l.axis_sigma.iter().any(|&s| !(s > 0.0))
                 || l.w.iter().chain(l.axes.iter().flatten()).chain(&l.axis_sigma).any(|v| !v.is_finite())
             {
-                return Err(format!("warp layer {i}: non-finite or non-positive parameters"));
+                return Err(bad(format!("layer {i}"), "non-finite or non-positive parameters".into()));
             }
         }
         Ok(())

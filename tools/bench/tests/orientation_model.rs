@@ -5,6 +5,7 @@ use cdsp_bench::odmp::{Odmp, OdmpParams};
 use cdsp_bench::orientation_bench::{angular_jerk, log_errors};
 use cdsp_bench::synthetic::{generate, SyntheticConfig};
 use cdsp_bench::BenchError;
+use learner::error::{DataProblem, FileProblem};
 use learner::orientation::{train, OrientationModel, OrientationOptions};
 use learner::quat::{self, Quat};
 use learner::LearnerError;
@@ -54,7 +55,13 @@ fn cdsp_learns_certifies_and_reproduces_on_the_sphere() {
     let (w, e) = (Vector3::new(0.1, -0.3, 0.2), Vector3::new(0.4, 0.1, -0.2));
     assert_eq!(model.omega_dot(&w, &e), back.omega_dot(&w, &e));
     let bad = json.replace("\"version\": 1", "\"version\": 99");
-    assert!(matches!(OrientationModel::from_json(&bad, "mem"), Err(LearnerError::BadFile { .. })));
+    assert!(matches!(
+        OrientationModel::from_json(&bad, "mem"),
+        Err(LearnerError::BadFile {
+            problem: FileProblem::UnsupportedVersion { version: 99, newest: 1 },
+            ..
+        })
+    ));
 
     // the certificate notices a model that pushes away from the goal
     let mut broken = back.clone();
@@ -83,14 +90,18 @@ fn bad_settings_are_refused() {
     let d = &demos(1)[0];
     let too_many = OrientationOptions { k: 400, ..OrientationOptions::default() };
     match train(std::slice::from_ref(d), &too_many) {
-        Err(LearnerError::InvalidData { what }) => {
-            assert!(what.contains("orientation GMM"), "{what}")
+        Err(LearnerError::Data { fit, problem }) => {
+            assert!(fit.contains("orientation GMM"), "{fit}");
+            assert!(matches!(problem, DataProblem::FewerSamplesThanParameters { k: 400, .. }), "{problem}");
         }
         other => panic!("expected InvalidData, got {:?}", other.map(|_| ())),
     }
     let kappa = OrientationOptions { kappa: 0.9, ..OrientationOptions::default() };
-    assert!(matches!(train(std::slice::from_ref(d), &kappa), Err(LearnerError::InvalidSetting { .. })));
-    assert!(matches!(train(&[], &OrientationOptions::default()), Err(LearnerError::InvalidData { .. })));
+    assert!(matches!(
+        train(std::slice::from_ref(d), &kappa),
+        Err(LearnerError::Setting { setting: "orientation kappa", .. })
+    ));
+    assert!(matches!(train(&[], &OrientationOptions::default()), Err(LearnerError::NoDemos { .. })));
     let e = Odmp::train(d, &OdmpParams { n_kernels: 1, ..OdmpParams::default() }).unwrap_err();
     assert!(matches!(e, BenchError::Setting { setting: "ODMP n_kernels", .. }), "{e}");
 }
