@@ -5,8 +5,9 @@
 //! - rejects non-finite samples, mismatched dimensions, non-increasing time and demos that never
 //!   move, with an error naming the demo and sample;
 //! - merges duplicate consecutive points (with a warning) so finite differences stay finite;
-//! - velocities, where none are given, by first-order forward differences followed by a
-//!   third-order median filter (the last sample gets zero velocity: the motion ends at rest);
+//! - velocities, where none are given, by [`crate::derivatives::differentiate`]: first-order
+//!   forward differences followed by a third-order median filter (the last sample gets zero
+//!   velocity: the motion ends at rest);
 //! - the goal is the mean of the demos' end points; a demo ending farther than 1% of the data
 //!   radius from it gets a warning; every demo is translated to end exactly at the goal.
 //!
@@ -25,6 +26,7 @@
 //! assert!((set.demos[0].xd[0][0] + 4.0).abs() < 1e-9);
 //! ```
 
+use crate::derivatives::differentiate;
 use crate::error::{DemoProblem, FileProblem, LearnerError, Result};
 use std::path::Path;
 
@@ -95,16 +97,7 @@ fn dist(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(p, q)| (p - q).powi(2)).sum::<f64>().sqrt()
 }
 
-/// Third-order (window 3) median filter, ends kept.
-pub fn median3(v: &[f64]) -> Vec<f64> {
-    let mut out = v.to_vec();
-    for i in 1..v.len().saturating_sub(1) {
-        let mut w = [v[i - 1], v[i], v[i + 1]];
-        w.sort_by(|a, b| a.total_cmp(b));
-        out[i] = w[1];
-    }
-    out
-}
+pub use crate::derivatives::median3;
 
 /// Validate, differentiate and translate raw demos; see the module docs.
 pub fn preprocess(raw: Vec<RawDemo>) -> Result<DemoSet> {
@@ -203,18 +196,7 @@ pub fn preprocess(raw: Vec<RawDemo>) -> Result<DemoSet> {
         let x: Vec<Vec<f64>> = idx.iter().map(|&i| r.x[i].clone()).collect();
         let xd = match &r.xd {
             Some(v) => idx.iter().map(|&i| v[i].clone()).collect(),
-            None => {
-                let m = x.len();
-                let mut cols: Vec<Vec<f64>> = vec![vec![0.0; m]; d];
-                for i in 0..m - 1 {
-                    let h = t[i + 1] - t[i];
-                    for c in 0..d {
-                        cols[c][i] = (x[i + 1][c] - x[i][c]) / h;
-                    }
-                }
-                let cols: Vec<Vec<f64>> = cols.iter().map(|c| median3(c)).collect();
-                (0..m).map(|i| (0..d).map(|c| if i + 1 == m { 0.0 } else { cols[c][i] }).collect()).collect()
-            }
+            None => differentiate(n, &t, &x, &[])?.velocity,
         };
         let xd: Vec<Vec<f64>> = xd;
         if xd.iter().all(|v| v.iter().all(|&c| c == 0.0)) {

@@ -19,6 +19,7 @@ pub use error::{LearnerError, Result};
 
 // Shared core.
 pub mod demo;
+pub mod derivatives;
 mod dim;
 pub mod gmm;
 pub mod metrics;

@@ -7,9 +7,10 @@
 //! times, constant trajectories, a goal equal to the start) with an error naming the demo and
 //! sample, and repairs what can be repaired with a warning returned beside the demo: slightly
 //! non-unit quaternions are normalised, sign flips (`q` → `−q`, the same rotation) are
-//! removed by hemisphere alignment. Angular velocities come from [`quat::angular_velocity`]
-//! (world frame, forward difference on S³); accelerations by first-order forward differences
-//! followed by a third-order median filter, as in the paper's Sect. 5.2.
+//! removed by hemisphere alignment. Angular velocities and accelerations come from
+//! [`crate::derivatives::differentiate`]: `ω` by the forward difference on S³ (world frame),
+//! `ω̇` by first-order forward differences followed by a third-order median filter, as in the
+//! paper's Sect. 5.2.
 //!
 //! ```
 //! use learner::orientation_demo::OrientationDemo;
@@ -22,6 +23,7 @@
 //! assert!((demo.omega[10].z - 1.0).abs() < 1e-12);
 //! ```
 
+use crate::derivatives::{differentiate, rate_3};
 use crate::error::{DemoProblem, FileProblem, LearnerError, Result};
 use crate::quat::{self, Quat};
 use nalgebra::Vector3;
@@ -75,9 +77,8 @@ impl OrientationDemo {
     /// refused and what is repaired. Returns the demo and human-readable warnings.
     pub fn from_quaternions(name: &str, times: &[f64], qs: &[Quat]) -> Result<(Self, Vec<String>)> {
         let (times, q, warnings) = clean(name, times, qs)?;
-        let omega = quat::angular_velocity(&times, &q);
-        let omega_dot = acceleration(&times, &omega);
-        Ok((OrientationDemo { times, q, omega, omega_dot }, warnings))
+        let d = differentiate::<[f64; 3]>(name, &times, &[], &q)?;
+        Ok((OrientationDemo { times, q, omega: d.omega, omega_dot: d.omega_dot }, warnings))
     }
 
     /// As [`from_quaternions`](Self::from_quaternions), but with measured angular velocities
@@ -106,7 +107,7 @@ impl OrientationDemo {
         }
         let (times, q, warnings) = clean(name, times, qs)?;
         let omega = omega.to_vec();
-        let omega_dot = acceleration(&times, &omega);
+        let omega_dot = rate_3(&times, &omega);
         Ok((OrientationDemo { times, q, omega, omega_dot }, warnings))
     }
 
@@ -191,37 +192,6 @@ pub fn write_csv(path: &Path, times: &[f64], q: &[Quat], omega: &[Vector3<f64>])
             .map_err(io)?;
     }
     f.flush().map_err(io)
-}
-
-/// First-order forward differences of `ω` (last sample: zero) followed by a third-order
-/// median filter (the end samples keep their unfiltered values).
-pub fn acceleration(times: &[f64], omega: &[Vector3<f64>]) -> Vec<Vector3<f64>> {
-    let n = omega.len();
-    let raw: Vec<Vector3<f64>> =
-        (0..n)
-            .map(|t| {
-                if t + 1 < n {
-                    (omega[t + 1] - omega[t]) / (times[t + 1] - times[t])
-                } else {
-                    Vector3::zeros()
-                }
-            })
-            .collect();
-    median3(&raw)
-}
-
-/// Component-wise third-order median filter; the first and last samples are kept.
-pub fn median3(x: &[Vector3<f64>]) -> Vec<Vector3<f64>> {
-    let n = x.len();
-    let mut out = x.to_vec();
-    for t in 1..n.saturating_sub(1) {
-        for c in 0..3 {
-            let mut w = [x[t - 1][c], x[t][c], x[t + 1][c]];
-            w.sort_by(|a, b| a.total_cmp(b));
-            out[t][c] = w[1];
-        }
-    }
-    out
 }
 
 /// Checks shared by both constructors; returns (times, unit aligned quaternions, warnings).
@@ -327,14 +297,6 @@ mod tests {
         let t: Vec<f64> = (0..n).map(|i| i as f64 * 0.01).collect();
         let q = t.iter().map(|t| quat::exp(&Vector3::new(0.3 * t, -0.2 * t, 0.1))).collect();
         (t, q)
-    }
-
-    #[test]
-    fn median_filter_removes_a_spike() {
-        let mut x = vec![Vector3::new(1.0, 1.0, 1.0); 7];
-        x[3] = Vector3::new(100.0, -50.0, 1.0);
-        let y = median3(&x);
-        assert_eq!(y[3], Vector3::new(1.0, 1.0, 1.0));
     }
 
     #[test]

@@ -3,7 +3,8 @@
 //! and a content hash, and rolled out together to give poses.
 //!
 //! Training follows Algorithm 1: step 2 (velocities, angular velocities and accelerations by
-//! finite differences: [`crate::demo::preprocess`] and [`OrientationDemo::from_quaternions`]),
+//! [`crate::derivatives::differentiate`], through [`crate::demo::preprocess`] and
+//! [`OrientationDemo::from_quaternions`]: each cleans its own part of the samples first),
 //! steps 3–5 ([`crate::position::train`]) and 6–8 ([`crate::orientation::train`]). A rollout
 //! (steps 9–13) translates the position system to the requested goal, integrates it with RK4,
 //! and integrates the orientation dynamics toward the requested goal orientation with the exact
