@@ -5,7 +5,16 @@
 //!
 //! With `K` components the A-step has `18 K + 1` unknowns and `K` 6 × 6 LMIs; the metric step
 //! has 8 unknowns (`M`, `p` and the margin `t`), `K` 6 × 6 LMIs, the 6 × 6 positivity
-//! condition of `V` and the bounds `M ⪯ 10³ I`, `p ≤ 10⁴`, `t ≤ 1`.
+//! condition of `V` and the bounds `M ⪯ 10³ I`, `p ≤ 10⁴`, `t ≤ 1`. Without the LMIs (an
+//! ablation) the A-step is plain least squares and nothing is certified:
+//!
+//! ```no_run
+//! # fn f(demos: &[learner::orientation_demo::OrientationDemo]) {
+//! use learner::orientation::{train_unchecked, OrientationOptions};
+//! let plain = train_unchecked(demos, &OrientationOptions { lmi: false, ..OrientationOptions::default() });
+//! println!("certified: {}", plain.unwrap().certificate.ok); // usually false
+//! # }
+//! ```
 
 use super::OrientationOptions;
 use crate::error::{LearnerError, Result, SolverProblem};

@@ -6,7 +6,16 @@
 //!
 //! The Jacobian is taken by forward differences over the `18 K` entries of the `A_k` (step
 //! `1e-6 (1 + |a|)`); a step is accepted only if it lowers the error, otherwise the damping
-//! grows tenfold (at most four tries per iteration).
+//! grows tenfold (at most four tries per iteration). With no iterations the model is the
+//! paper's Eq. 44 fit:
+//!
+//! ```no_run
+//! # fn f(demos: &[learner::orientation_demo::OrientationDemo]) {
+//! use learner::orientation::{train, OrientationOptions};
+//! let m = train(demos, &OrientationOptions { refine_iterations: 0, ..OrientationOptions::default() }).unwrap();
+//! assert_eq!(m.cost, m.eq44_cost);
+//! # }
+//! ```
 
 use super::lmi::s_of_a;
 use super::OrientationOptions;

@@ -4,7 +4,25 @@
 //!
 //! For `d = 2`, `K = 6` the joint SDP has `6 · 4 + 3` unknowns and seven 2 × 2 LMIs
 //! (`Y_k + Y_kᵀ + γ M ⪯ −ε I` for each `k`, and `M ⪰ I`); its solution is contracting by
-//! construction and `A_k = M⁻¹ Y_k`.
+//! construction and `A_k = M⁻¹ Y_k`. [`Refine::None`](super::Refine::None) stops there; every
+//! other setting also solves Eq. 23 for that `M`, which can only lower the cost:
+//!
+//! ```
+//! # use learner::demo::{preprocess, RawDemo};
+//! # let demo = |y0: f64| RawDemo {
+//! #     name: format!("from y = {y0}"),
+//! #     t: (0..60).map(|i| i as f64 * 0.05).collect(),
+//! #     x: (0..60).map(|i| (-0.1 * i as f64).exp()).map(|s| vec![2.0 * s, y0 * s]).collect(),
+//! #     xd: None,
+//! # };
+//! # let set = preprocess(vec![demo(1.0), demo(-1.0)]).unwrap();
+//! use learner::position::{train, Refine, TrainOptions};
+//! let opts = |refine| TrainOptions { k: 2, refine, ..TrainOptions::default() };
+//! let joint = train(&set, &opts(Refine::None)).unwrap();
+//! let paper = train(&set, &opts(Refine::Paper)).unwrap();
+//! assert_eq!((joint.sdp_solves, paper.sdp_solves), (1, 2));
+//! assert!(paper.cost_final <= joint.cost_final);
+//! ```
 
 use super::scaling::Norm;
 use crate::error::{LearnerError, Result, SolverProblem};

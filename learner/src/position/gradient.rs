@@ -4,7 +4,23 @@
 //!
 //! The demos are resampled to about 100 points (the Euler steps of the loss); for d = 2 and 3
 //! the warp starts as the identity with `warp_layers` coupling layers over the demos' extent
-//! plus a margin of 0.1 (normalised units).
+//! plus a margin of 0.1 (normalised units). Without layers the stage refines the gating and
+//! the `A_k` only:
+//!
+//! ```
+//! # use learner::demo::{preprocess, RawDemo};
+//! # let demo = |y0: f64| RawDemo {
+//! #     name: format!("from y = {y0}"),
+//! #     t: (0..60).map(|i| i as f64 * 0.05).collect(),
+//! #     x: (0..60).map(|i| (-0.1 * i as f64).exp()).map(|s| vec![2.0 * s, y0 * s]).collect(),
+//! #     xd: None,
+//! # };
+//! # let set = preprocess(vec![demo(1.0), demo(-1.0)]).unwrap();
+//! use learner::position::{train, TrainOptions};
+//! let opts = TrainOptions { k: 2, warp_layers: 0, gradient_iterations: 30, ..TrainOptions::default() };
+//! let fit = train(&set, &opts).unwrap();
+//! assert!(fit.model.warp.is_none() && fit.certificate.ok);
+//! ```
 
 use super::options::TrainOptions;
 use super::scaling::Norm;

@@ -4,7 +4,22 @@
 //!
 //! For d = 2 the candidates are 8 rotations × 3 aspect ratios (1.5, 3, 8) and the identity,
 //! 25 metrics; for d ≥ 3 each eigen-direction of the SDP's `M_p` is shrunk (× 0.33) and
-//! stretched (× 3), plus the identity.
+//! stretched (× 3), plus the identity. Each candidate costs one Eq. 23 solve:
+//!
+//! ```
+//! # use learner::demo::{preprocess, RawDemo};
+//! # let demo = |y0: f64| RawDemo {
+//! #     name: format!("from y = {y0}"),
+//! #     t: (0..60).map(|i| i as f64 * 0.05).collect(),
+//! #     x: (0..60).map(|i| (-0.1 * i as f64).exp()).map(|s| vec![2.0 * s, y0 * s]).collect(),
+//! #     xd: None,
+//! # };
+//! # let set = preprocess(vec![demo(1.0), demo(-1.0)]).unwrap();
+//! use learner::position::{train, Refine, TrainOptions};
+//! let fit = train(&set, &TrainOptions { k: 2, refine: Refine::Trajectory, ..TrainOptions::default() }).unwrap();
+//! assert!(fit.chosen_candidate <= 25); // 0: the SDP's own metric won
+//! assert!(fit.sdp_solves <= 2 + 25);
+//! ```
 
 use super::scaling::Norm;
 use super::{PositionModel, VelocityField};

@@ -5,7 +5,22 @@
 //!
 //! For example, a demo of radius 40 mm and duration 4 s is trained on positions in `[−1, 1]`
 //! and velocities `ẋ T / R`; a learned `A_k = −I` in normalised units becomes `−I / 4` per
-//! second in data units.
+//! second in data units. The contraction rate, given per mean demo duration, comes back per
+//! second:
+//!
+//! ```
+//! # use learner::demo::{preprocess, RawDemo};
+//! # let demo = |y0: f64| RawDemo {
+//! #     name: format!("from y = {y0}"),
+//! #     t: (0..60).map(|i| i as f64 * 0.05).collect(),
+//! #     x: (0..60).map(|i| (-0.1 * i as f64).exp()).map(|s| vec![2.0 * s, y0 * s]).collect(),
+//! #     xd: None,
+//! # };
+//! # let set = preprocess(vec![demo(1.0), demo(-1.0)]).unwrap();
+//! use learner::position::{train, Refine, TrainOptions};
+//! let fit = train(&set, &TrainOptions { k: 2, refine: Refine::None, ..TrainOptions::default() }).unwrap();
+//! assert_eq!(fit.model.gamma, 0.25 / (59.0 * 0.05)); // γ_p = 0.25 / T, T = 2.95 s
+//! ```
 
 use super::PositionModel;
 use crate::demo::DemoSet;
