@@ -7,9 +7,10 @@
 //! times, constant trajectories, a goal equal to the start) with an error naming the demo and
 //! sample, and repairs what can be repaired with a warning returned beside the demo: slightly
 //! non-unit quaternions are normalised, sign flips (`q` → `−q`, the same rotation) are
-//! removed by hemisphere alignment. Angular velocities come from [`quat::angular_velocity`]
-//! (world frame, forward difference on S³); accelerations by first-order forward differences
-//! followed by a third-order median filter, as in the paper's Sect. 5.2.
+//! removed by hemisphere alignment. Angular velocities and accelerations come from
+//! [`crate::derivatives::differentiate`]: `ω` by the forward difference on S³ (world frame),
+//! `ω̇` by first-order forward differences followed by a third-order median filter, as in the
+//! paper's Sect. 5.2.
 //!
 //! ```
 //! use learner::orientation_demo::OrientationDemo;
@@ -22,7 +23,8 @@
 //! assert!((demo.omega[10].z - 1.0).abs() < 1e-12);
 //! ```
 
-use crate::error::{LearnerError, Result};
+use crate::derivatives::{differentiate, rate_3};
+use crate::error::{DemoProblem, FileProblem, LearnerError, Result};
 use crate::quat::{self, Quat};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -75,9 +77,8 @@ impl OrientationDemo {
     /// refused and what is repaired. Returns the demo and human-readable warnings.
     pub fn from_quaternions(name: &str, times: &[f64], qs: &[Quat]) -> Result<(Self, Vec<String>)> {
         let (times, q, warnings) = clean(name, times, qs)?;
-        let omega = quat::angular_velocity(&times, &q);
-        let omega_dot = acceleration(&times, &omega);
-        Ok((OrientationDemo { times, q, omega, omega_dot }, warnings))
+        let d = differentiate::<[f64; 3]>(name, &times, &[], &q)?;
+        Ok((OrientationDemo { times, q, omega: d.omega, omega_dot: d.omega_dot }, warnings))
     }
 
     /// As [`from_quaternions`](Self::from_quaternions), but with measured angular velocities
@@ -89,18 +90,24 @@ impl OrientationDemo {
         omega: &[Vector3<f64>],
     ) -> Result<(Self, Vec<String>)> {
         if omega.len() != qs.len() {
-            return Err(invalid(format!(
-                "demo '{name}': {} angular velocities for {} quaternions",
-                omega.len(),
-                qs.len()
-            )));
+            let problem = DemoProblem::Lengths {
+                counted: "angular velocities",
+                got: omega.len(),
+                per: "quaternions",
+                expected: qs.len(),
+            };
+            return Err(LearnerError::demo(name, None, problem));
         }
         if let Some(i) = omega.iter().position(|w| !w.iter().all(|v| v.is_finite())) {
-            return Err(invalid(format!("demo '{name}' sample {i}: angular velocity is not finite")));
+            let problem = DemoProblem::NonFinite {
+                quantity: "angular velocity".into(),
+                value: format!("{:?}", omega[i]),
+            };
+            return Err(LearnerError::demo(name, Some(i), problem));
         }
         let (times, q, warnings) = clean(name, times, qs)?;
         let omega = omega.to_vec();
-        let omega_dot = acceleration(&times, &omega);
+        let omega_dot = rate_3(&times, &omega);
         Ok((OrientationDemo { times, q, omega, omega_dot }, warnings))
     }
 
@@ -115,25 +122,28 @@ impl OrientationDemo {
         let text = std::fs::read_to_string(path)
             .map_err(|source| LearnerError::Io { path: name.clone(), source })?;
         let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
-        let bad = |what: String| LearnerError::BadFile { path: name.clone(), what };
-        let (_, header) = lines.next().ok_or_else(|| bad("empty file".into()))?;
+        let bad = |problem: FileProblem| LearnerError::file(name.clone(), problem);
+        let (_, header) = lines.next().ok_or_else(|| bad(FileProblem::Empty))?;
         let cols: Vec<&str> = header.split(',').map(|s| s.trim()).collect();
         let with_omega = match cols.as_slice() {
             ["t", "qw", "qx", "qy", "qz"] => false,
             ["t", "qw", "qx", "qy", "qz", "wx", "wy", "wz"] => true,
             _ => {
-                return Err(bad(format!(
-                    "header '{header}': expected t,qw,qx,qy,qz or t,qw,qx,qy,qz,wx,wy,wz"
-                )))
+                return Err(bad(FileProblem::CsvHeader {
+                    header: header.into(),
+                    expected: "t,qw,qx,qy,qz or t,qw,qx,qy,qz,wx,wy,wz",
+                }))
             }
         };
         let (mut t, mut q, mut w) = (Vec::new(), Vec::new(), Vec::new());
         for (ln, line) in lines {
             let vals: std::result::Result<Vec<f64>, _> =
                 line.split(',').map(|s| s.trim().parse::<f64>()).collect();
-            let vals = vals.map_err(|e| bad(format!("line {}: {e}", ln + 1)))?;
+            let vals =
+                vals.map_err(|e| bad(FileProblem::CsvLine { line: ln + 1, problem: e.to_string() }))?;
             if vals.len() != cols.len() {
-                return Err(bad(format!("line {}: {} columns, expected {}", ln + 1, vals.len(), cols.len())));
+                let problem = format!("{} columns, expected {}", vals.len(), cols.len());
+                return Err(bad(FileProblem::CsvLine { line: ln + 1, problem }));
             }
             t.push(vals[0]);
             q.push(Quat::new(vals[1], vals[2], vals[3], vals[4]));
@@ -184,59 +194,29 @@ pub fn write_csv(path: &Path, times: &[f64], q: &[Quat], omega: &[Vector3<f64>])
     f.flush().map_err(io)
 }
 
-/// First-order forward differences of `ω` (last sample: zero) followed by a third-order
-/// median filter (the end samples keep their unfiltered values).
-pub fn acceleration(times: &[f64], omega: &[Vector3<f64>]) -> Vec<Vector3<f64>> {
-    let n = omega.len();
-    let raw: Vec<Vector3<f64>> =
-        (0..n)
-            .map(|t| {
-                if t + 1 < n {
-                    (omega[t + 1] - omega[t]) / (times[t + 1] - times[t])
-                } else {
-                    Vector3::zeros()
-                }
-            })
-            .collect();
-    median3(&raw)
-}
-
-/// Component-wise third-order median filter; the first and last samples are kept.
-pub fn median3(x: &[Vector3<f64>]) -> Vec<Vector3<f64>> {
-    let n = x.len();
-    let mut out = x.to_vec();
-    for t in 1..n.saturating_sub(1) {
-        for c in 0..3 {
-            let mut w = [x[t - 1][c], x[t][c], x[t + 1][c]];
-            w.sort_by(|a, b| a.total_cmp(b));
-            out[t][c] = w[1];
-        }
-    }
-    out
-}
-
-fn invalid(what: String) -> LearnerError {
-    LearnerError::InvalidData { what }
-}
-
 /// Checks shared by both constructors; returns (times, unit aligned quaternions, warnings).
 fn clean(name: &str, times: &[f64], qs: &[Quat]) -> Result<(Vec<f64>, Vec<Quat>, Vec<String>)> {
     let mut warnings = Vec::new();
     if times.len() != qs.len() {
-        return Err(invalid(format!("demo '{name}': {} times for {} quaternions", times.len(), qs.len())));
+        let problem = DemoProblem::Lengths {
+            counted: "times",
+            got: times.len(),
+            per: "quaternions",
+            expected: qs.len(),
+        };
+        return Err(LearnerError::demo(name, None, problem));
     }
     if qs.len() < 3 {
-        return Err(invalid(format!("demo '{name}': {} samples, need at least 3", qs.len())));
+        return Err(LearnerError::demo(name, None, DemoProblem::TooFewSamples { got: qs.len(), need: 3 }));
     }
     for (i, t) in times.iter().enumerate() {
         if !t.is_finite() {
-            return Err(invalid(format!("demo '{name}' sample {i}: time is not finite")));
+            let problem = DemoProblem::NonFinite { quantity: "time".into(), value: t.to_string() };
+            return Err(LearnerError::demo(name, Some(i), problem));
         }
         if i > 0 && *t <= times[i - 1] {
-            return Err(invalid(format!(
-                "demo '{name}' sample {i}: time {t} does not increase (previous {})",
-                times[i - 1]
-            )));
+            let problem = DemoProblem::TimeNotIncreasing { time: *t, previous: times[i - 1] };
+            return Err(LearnerError::demo(name, Some(i), problem));
         }
     }
     let mut q = Vec::with_capacity(qs.len());
@@ -244,15 +224,13 @@ fn clean(name: &str, times: &[f64], qs: &[Quat]) -> Result<(Vec<f64>, Vec<Quat>,
     let mut worst = 0.0f64;
     for (i, qi) in qs.iter().enumerate() {
         if !qi.is_finite() {
-            return Err(invalid(format!("demo '{name}' sample {i}: quaternion {qi:?} is not finite")));
+            let problem = DemoProblem::NonFinite { quantity: "quaternion".into(), value: format!("{qi:?}") };
+            return Err(LearnerError::demo(name, Some(i), problem));
         }
         let dev = (qi.norm() - 1.0).abs();
         if dev > NORM_REFUSE {
-            return Err(invalid(format!(
-                "demo '{name}' sample {i}: quaternion norm {:.4} is far from 1 (more than {NORM_REFUSE} off): \
-                 not a unit quaternion; check the column order (t,qw,qx,qy,qz)",
-                qi.norm()
-            )));
+            let problem = DemoProblem::NotUnit { norm: qi.norm(), tolerance: NORM_REFUSE };
+            return Err(LearnerError::demo(name, Some(i), problem));
         }
         if dev > NORM_WARN {
             renormalised += 1;
@@ -292,17 +270,16 @@ fn clean(name: &str, times: &[f64], qs: &[Quat]) -> Result<(Vec<f64>, Vec<Quat>,
     }
     let max_motion = q.iter().map(|qi| quat::angle_between(qi, &q[0])).fold(0.0, f64::max);
     if max_motion < MIN_MOTION_RAD {
-        return Err(invalid(format!(
-            "demo '{name}': the orientation is constant (turns at most {max_motion:.1e} rad): nothing to learn"
-        )));
+        return Err(LearnerError::demo(
+            name,
+            None,
+            DemoProblem::ConstantOrientation { max_turn_rad: max_motion },
+        ));
     }
     let goal = *q.last().unwrap();
     let sg = quat::angle_between(&q[0], &goal);
     if sg < MIN_START_GOAL_RAD {
-        return Err(invalid(format!(
-            "demo '{name}': the goal equals the start (they differ by {sg:.1e} rad): a point-to-point \
-             model cannot leave a goal it starts at; split the demo into motions between distinct orientations"
-        )));
+        return Err(LearnerError::demo(name, None, DemoProblem::GoalIsStart { angle_rad: sg }));
     }
     if quat::error(&goal, &q[0]).norm() > std::f64::consts::FRAC_PI_2 {
         warnings.push(format!(
@@ -320,14 +297,6 @@ mod tests {
         let t: Vec<f64> = (0..n).map(|i| i as f64 * 0.01).collect();
         let q = t.iter().map(|t| quat::exp(&Vector3::new(0.3 * t, -0.2 * t, 0.1))).collect();
         (t, q)
-    }
-
-    #[test]
-    fn median_filter_removes_a_spike() {
-        let mut x = vec![Vector3::new(1.0, 1.0, 1.0); 7];
-        x[3] = Vector3::new(100.0, -50.0, 1.0);
-        let y = median3(&x);
-        assert_eq!(y[3], Vector3::new(1.0, 1.0, 1.0));
     }
 
     #[test]

@@ -3,7 +3,8 @@
 //! and a content hash, and rolled out together to give poses.
 //!
 //! Training follows Algorithm 1: step 2 (velocities, angular velocities and accelerations by
-//! finite differences: [`crate::demo::preprocess`] and [`OrientationDemo::from_quaternions`]),
+//! [`crate::derivatives::differentiate`], through [`crate::demo::preprocess`] and
+//! [`OrientationDemo::from_quaternions`]: each cleans its own part of the samples first),
 //! steps 3–5 ([`crate::position::train`]) and 6–8 ([`crate::orientation::train`]). A rollout
 //! (steps 9–13) translates the position system to the requested goal, integrates it with RK4,
 //! and integrates the orientation dynamics toward the requested goal orientation with the exact
@@ -20,13 +21,13 @@
 //! ```
 
 use crate::demo::{preprocess, RawDemo};
-use crate::error::{LearnerError, Result};
+use crate::error::{DemoProblem, FileProblem, LearnerError, Result};
+use crate::model_file::{self, Envelope};
 use crate::orientation::{self, OrientationModel, OrientationOptions};
 use crate::orientation_demo::OrientationDemo;
 use crate::position::{self, Certificate, PositionModel, VelocityField};
 use crate::quat::{self, Quat};
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 use std::path::Path;
 
 /// Format tag of a pose model file.
@@ -103,16 +104,20 @@ pub struct PoseFit {
 /// Train position and orientation dynamics from pose demonstrations (Algorithm 1).
 pub fn train(demos: &[PoseDemo], opts: &PoseOptions) -> Result<PoseFit> {
     if demos.is_empty() {
-        return Err(LearnerError::InvalidData { what: "pose training: no demonstrations".into() });
+        return Err(LearnerError::NoDemos { learner: "pose training" });
     }
     let mut warnings = Vec::new();
     let mut raw = Vec::with_capacity(demos.len());
     let mut odemos = Vec::with_capacity(demos.len());
     for d in demos {
         if d.times.len() != d.poses.len() {
-            return Err(LearnerError::InvalidData {
-                what: format!("pose demo '{}': {} times for {} poses", d.name, d.times.len(), d.poses.len()),
-            });
+            let problem = DemoProblem::Lengths {
+                counted: "times",
+                got: d.times.len(),
+                per: "poses",
+                expected: d.poses.len(),
+            };
+            return Err(LearnerError::demo(&d.name, None, problem));
         }
         raw.push(RawDemo {
             name: d.name.clone(),
@@ -143,19 +148,16 @@ pub fn train(demos: &[PoseDemo], opts: &PoseOptions) -> Result<PoseFit> {
     })
 }
 
+const FILE: Envelope = Envelope { format: FORMAT, newest: VERSION, noun: "pose model" };
+
 #[derive(Serialize)]
 struct BodyRef<'a> {
-    format: &'a str,
-    version: u32,
     model: &'a PoseModel,
 }
 
 #[derive(Serialize, Deserialize)]
-struct FileRepr {
-    format: String,
-    version: u32,
+struct Body {
     model: PoseModel,
-    sha256: String,
 }
 
 impl PoseModel {
@@ -181,70 +183,41 @@ impl PoseModel {
 
     /// sha256 (hex) over the canonical (compact JSON) serialisation of the model.
     pub fn content_hash(&self) -> String {
-        let bytes =
-            serde_json::to_vec(&BodyRef { format: FORMAT, version: self.file_version(), model: self })
-                .expect("model serialises");
-        hex::encode(Sha256::digest(&bytes))
+        FILE.content_hash(self.file_version(), &BodyRef { model: self })
     }
 
     /// The model file's text.
     pub fn to_json(&self) -> String {
-        let f = FileRepr {
-            format: FORMAT.into(),
-            version: self.file_version(),
-            model: self.clone(),
-            sha256: self.content_hash(),
-        };
-        serde_json::to_string_pretty(&f).expect("model serialises")
+        FILE.to_json(self.file_version(), &BodyRef { model: self })
     }
 
     /// Parse a model file (format, version, content hash and certificates checked).
     pub fn from_json(name: &str, text: &str) -> Result<Self> {
-        let bf = |w: String| LearnerError::BadFile { path: name.into(), what: w };
-        let v: serde_json::Value = serde_json::from_str(text).map_err(|e| bf(format!("not JSON: {e}")))?;
-        if v.get("format").and_then(|f| f.as_str()) != Some(FORMAT) {
-            return Err(bf(format!("not a {FORMAT} file")));
-        }
-        let ver = v.get("version").and_then(|f| f.as_u64()).unwrap_or(0);
-        if ver == 0 || ver > VERSION as u64 {
-            return Err(bf(format!(
-                "version {ver} is not supported (this build reads versions 1 to {VERSION})"
-            )));
-        }
-        let f: FileRepr = serde_json::from_value(v).map_err(|e| bf(format!("malformed pose model: {e}")))?;
-        let mut model = f.model;
-        if ver != model.file_version() as u64 {
-            return Err(bf(format!(
-                "version {ver} does not match the content (a version {} model)",
-                model.file_version()
-            )));
-        }
-        let h = model.content_hash();
-        if h != f.sha256 {
-            return Err(bf(format!(
-                "content hash mismatch (file says {}, content is {h}): edited or corrupt",
-                f.sha256
-            )));
-        }
-        model.position.rebuild().map_err(|e| bf(e.to_string()))?;
-        model.orientation.rebuild().map_err(|e| bf(e.to_string()))?;
+        let bf = |problem: FileProblem| LearnerError::file(name, problem);
+        let body: Body = FILE.from_json(name, text, |version, b: &Body| {
+            let needed = b.model.file_version();
+            if version != needed {
+                return Err(FileProblem::VersionMismatch { version, needed });
+            }
+            Ok(())
+        })?;
+        let mut model = body.model;
+        model.position.rebuild().map_err(|e| bf(FileProblem::InvalidModel(Box::new(e))))?;
+        model.orientation.rebuild().map_err(|e| bf(FileProblem::InvalidModel(Box::new(e))))?;
         if !model.certified() {
-            return Err(bf("a stored certificate is not ok; refusing to load an unverified model".into()));
+            return Err(bf(FileProblem::Uncertified));
         }
         Ok(model)
     }
 
     /// Write the model file.
     pub fn save(&self, path: &Path) -> Result<()> {
-        std::fs::write(path, self.to_json())
-            .map_err(|e| LearnerError::Io { path: path.display().to_string(), source: e })
+        model_file::write(path, &self.to_json())
     }
 
     /// Read and verify a model file.
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| LearnerError::Io { path: path.display().to_string(), source: e })?;
-        Self::from_json(&path.display().to_string(), &text)
+        Self::from_json(&path.display().to_string(), &model_file::read(path)?)
     }
 
     /// Roll out from `start` (at rest) to `goal` with step `dt` for `duration` s (Algorithm 1

@@ -31,101 +31,22 @@
 //! assert!((back[0] - x[0]).abs() < 1e-12 && (back[1] - x[1]).abs() < 1e-12);
 //! assert_eq!(w.apply(&[0.0, 0.0]), vec![0.0, 0.0]);
 //! ```
+//!
+//! One idea per file: `layer` (one coupling layer and its Gaussian bumps), `fast` (the
+//! fixed-size copy of the trainer's layer shapes that [`Warp::pull_back`] runs on) and this
+//! file (the composition: construction, φ, φ⁻¹, the pull-back of a field, training's taped pass).
 
-use crate::dim::{Dim, Dynamic, Fixed};
+mod fast;
+mod layer;
+
+pub use layer::Layer;
+
+use crate::error::{LearnerError, Result};
+use fast::{FastCache, FastWarp};
 use serde::{Deserialize, Serialize};
 
 /// Most bump centres per axis (d ≤ 3: at most two other axes, so 256 bumps per layer).
 pub const MAX_PER_AXIS: usize = 16;
-
-/// One additive coupling layer: `x_j += Σ_m w_m (ψ_m(x_{−j}) − ψ_m(0))`; the bumps ψ_m are
-/// Gaussians of width σ centred on the tensor grid of `axes`, so each is a product of
-/// one-dimensional factors (one `exp` per axis point, not per bump).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Layer {
-    /// The coordinate this layer moves.
-    pub j: usize,
-    /// Centres along each other coordinate (in coordinate order, skipping `j`); bump `m` sits at
-    /// grid index `(m mod n₀, m div n₀)`.
-    pub axes: Vec<Vec<f64>>,
-    /// Bump width σ (normalised units), of every axis unless `axis_sigma` is given.
-    pub sigma: f64,
-    /// Bump width per axis (normalised units), when the axes' grid spacings differ (3-D data
-    /// with unequal extents): each axis's factor is as wide as its own grid's spacing. Empty:
-    /// `sigma` for every axis (all 2-D warps, and every file before version 3).
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub axis_sigma: Vec<f64>,
-    /// Weights `w_m` (set through [`Warp::set_weights`], which keeps `t_goal` in step).
-    w: Vec<f64>,
-    /// `Σ_m w_m ψ_m(0)`, cached by [`Warp::prepare`] and [`Warp::set_weights`].
-    #[serde(skip)]
-    t_goal: Option<f64>,
-    /// The one-dimensional factors of `ψ_m(0)` (per axis, 1 beyond the axes), cached by
-    /// [`Warp::prepare`] (derived from the centres and σ).
-    #[serde(skip)]
-    goal: Option<Box<[[f64; MAX_PER_AXIS]; 2]>>,
-    /// Per axis, `exp(−h²/σ²)` for centres on a uniform grid of spacing `h` (`None` otherwise),
-    /// cached by [`Warp::prepare`]: the factor of the recurrence in [`gauss_axis`].
-    #[serde(skip)]
-    gamma: Vec<Option<f64>>,
-    /// Per axis: the factors of this axis equal those the warp computed for the same
-    /// coordinate in an earlier layer (same centres, same σ, coordinate not moved since), so an
-    /// in-order pass reuses them instead of recomputing (set by [`Warp::prepare`]).
-    #[serde(skip)]
-    reuse: [bool; 2],
-}
-
-/// Per coordinate (d ≤ 3), the one-dimensional Gaussian factors an in-order pass through the
-/// layers computed last for it; see [`Layer::reuse`].
-type AxisFactors = [[f64; MAX_PER_AXIS]; 3];
-
-/// The factors of the missing second axis of a 2-D warp's layers.
-const ONES: [f64; MAX_PER_AXIS] = [1.0; MAX_PER_AXIS];
-
-/// `exp(−h²/σ²)` for centres `c` evenly spaced by `h` (up to rounding; `inv_s2` = 1/σ²), or
-/// `None` if they are not, or there are fewer than three.
-fn grid_gamma(c: &[f64], inv_s2: f64) -> Option<f64> {
-    if c.len() < 3 {
-        return None;
-    }
-    let h = c[1] - c[0];
-    let tol = 1e-12 * h.abs().max(1.0);
-    if c.iter().enumerate().all(|(a, &ca)| (ca - (c[0] + h * a as f64)).abs() <= tol) {
-        Some((-h * h * inv_s2).exp()).filter(|g| g.is_finite())
-    } else {
-        None
-    }
-}
-
-/// `e[a] = exp(−½ (u − c_a)²/σ²)` for every centre `c_a` of one axis. On a uniform grid
-/// (`gamma` from [`grid_gamma`]) two `exp` suffice: with `d_a = u − c_a`,
-/// `e_{a+1} = e_a ρ_a`, `ρ_a = exp(h d_a/σ² − ½ h²/σ²)` and `ρ_{a+1} = ρ_a γ`. Each product
-/// adds a rounding, so values differ from the direct `exp` by a few ulps; where the start value
-/// underflows (u very far from the first centre) or ρ overflows, every value is computed directly.
-/// The hot loop of the warp: `exp` was half of a warped `f(x)`.
-#[inline]
-fn gauss_axis(u: f64, c: &[f64], inv_s2: f64, gamma: Option<f64>, e: &mut [f64]) {
-    if let Some(gamma) = gamma {
-        let h = c[1] - c[0];
-        let d0 = u - c[0];
-        let e0 = (-0.5 * d0 * d0 * inv_s2).exp();
-        let mut rho = ((h * d0 - 0.5 * h * h) * inv_s2).exp();
-        if e0 > 1e-200 && rho.is_finite() {
-            let mut v = e0;
-            e[0] = v;
-            for ea in e.iter_mut().take(c.len()).skip(1) {
-                v *= rho;
-                rho *= gamma;
-                *ea = v;
-            }
-            return;
-        }
-    }
-    for (ea, &ca) in e.iter_mut().zip(c) {
-        let dd = u - ca;
-        *ea = (-0.5 * dd * dd * inv_s2).exp();
-    }
-}
 
 /// The warp φ; see the module docs.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -142,317 +63,6 @@ pub struct Warp {
     /// shapes (built by [`Warp::prepare`] and [`Warp::set_weights`]).
     #[serde(skip)]
     fast: FastCache,
-}
-
-/// Layers with `N0 × N1` bumps on uniform grids, copied into arrays: [`FastLayer::eval`] does
-/// the operations of [`Layer::eval_d`] in the same order (the same values, bit for bit) without
-/// the slices, `Option`s and bounds checks of the general code, which were a third of a
-/// warped `f(x)`.
-#[derive(Clone, Debug)]
-enum FastWarp {
-    /// d = 2, 8 bumps per layer (the trainer's 2-D warp).
-    G8x1(Vec<FastLayer<8, 1>>),
-    /// d = 3, 5 × 5 bumps per layer (the trainer's 3-D warp).
-    G5x5(Vec<FastLayer<5, 5>>),
-}
-
-/// Derived data: equal whenever the parameters are, so it takes no part in comparisons.
-#[derive(Clone, Debug, Default)]
-struct FastCache(Option<FastWarp>);
-
-impl PartialEq for FastCache {
-    fn eq(&self, _: &Self) -> bool {
-        true
-    }
-}
-
-/// Most layers of the fast path (their gradients live on the stack).
-const FAST_MAX_LAYERS: usize = 8;
-
-#[derive(Clone, Debug)]
-struct FastLayer<const N0: usize, const N1: usize> {
-    j: usize,
-    /// The coordinates of the axes (the second is unused with one axis).
-    coord: [usize; 2],
-    /// Whether there is a second axis (d = 3).
-    two_axes: bool,
-    c0: [f64; N0],
-    c1: [f64; N1],
-    inv_s2: [f64; 2],
-    gamma: [f64; 2],
-    /// Weights transposed: `wt[a][b] = w_ab`.
-    wt: [[f64; N1]; N0],
-    t_goal: f64,
-    reuse: [bool; 2],
-}
-
-impl<const N0: usize, const N1: usize> FastLayer<N0, N1> {
-    /// The prepared `l` in arrays, if it has this shape on uniform grids.
-    fn from_layer(l: &Layer, d: usize) -> Option<Self> {
-        let two_axes = l.axes.len() == 2;
-        if l.axes.len() != d - 1
-            || l.axes[0].len() != N0
-            || (two_axes && l.axes[1].len() != N1)
-            || (!two_axes && N1 != 1)
-        {
-            return None;
-        }
-        let mut coord = [0usize; 2];
-        for (q, i) in (0..d).filter(|&i| i != l.j).enumerate() {
-            coord[q] = i;
-        }
-        let inv_s2 = [l.inv_s2(0), l.inv_s2(1)];
-        let gamma = [l.gamma_of(0, inv_s2[0])?, if two_axes { l.gamma_of(1, inv_s2[1])? } else { 0.0 }];
-        let mut wt = [[0.0; N1]; N0];
-        for (b, wb) in l.w.chunks_exact(N0).enumerate() {
-            for a in 0..N0 {
-                wt[a][b] = wb[a];
-            }
-        }
-        Some(FastLayer {
-            j: l.j,
-            coord,
-            two_axes,
-            c0: l.axes[0][..].try_into().ok()?,
-            c1: if two_axes { l.axes[1][..].try_into().ok()? } else { [0.0; N1] },
-            inv_s2,
-            gamma,
-            wt,
-            t_goal: l.t_goal?,
-            reuse: l.reuse,
-        })
-    }
-
-    /// `t(y)`, and `∇t` into `grad`; `fac` as in [`Layer::eval`] for an in-order pass.
-    #[inline(always)]
-    fn eval<const D: usize>(&self, y: &[f64; D], grad: &mut [f64; D], fac: &mut [[f64; 8]; 3]) -> f64 {
-        let u0 = y[self.coord[0]];
-        let u1 = if self.two_axes { y[self.coord[1]] } else { 0.0 };
-        if !self.reuse[0] {
-            gauss_axis(u0, &self.c0, self.inv_s2[0], Some(self.gamma[0]), &mut fac[self.coord[0]][..N0]);
-        }
-        if self.two_axes && !self.reuse[1] {
-            gauss_axis(u1, &self.c1, self.inv_s2[1], Some(self.gamma[1]), &mut fac[self.coord[1]][..N1]);
-        }
-        let e0: [f64; N0] = fac[self.coord[0]][..N0].try_into().expect("N0 ≤ 8");
-        let e1: [f64; N1] =
-            if self.two_axes { fac[self.coord[1]][..N1].try_into().expect("N1 ≤ 8") } else { [1.0; N1] };
-        let mut er0 = [0.0f64; N0];
-        for a in 0..N0 {
-            er0[a] = -e0[a] * (u0 - self.c0[a]) * self.inv_s2[0];
-        }
-        // sw_b = Σ_a w_ab e0_a and sr_b = Σ_a w_ab er0_a for every b at once, over the
-        // transposed weights: the loop over b is contiguous, so it runs in SIMD lanes; each lane
-        // adds in the order a = 0, 1, …, as the scalar code does.
-        let mut sw = [0.0f64; N1];
-        let mut sr = [0.0f64; N1];
-        for a in 0..N0 {
-            let (e, r) = (e0[a], er0[a]);
-            let wa = &self.wt[a];
-            for b in 0..N1 {
-                sw[b] += wa[b] * e;
-                sr[b] += wa[b] * r;
-            }
-        }
-        let (mut t1, mut g0, mut g1) = (0.0, 0.0, 0.0);
-        for b in 0..N1 {
-            t1 += e1[b] * sw[b];
-            g0 += e1[b] * sr[b];
-            if self.two_axes {
-                g1 += -(u1 - self.c1[b]) * self.inv_s2[1] * e1[b] * sw[b];
-            }
-        }
-        grad[self.j] = 0.0;
-        grad[self.coord[0]] = g0;
-        if self.two_axes {
-            grad[self.coord[1]] = g1;
-        }
-        t1 - self.t_goal
-    }
-}
-
-impl Layer {
-    /// `1/σ²` of axis `q`.
-    #[inline]
-    fn inv_s2(&self, q: usize) -> f64 {
-        let s = self.axis_sigma.get(q).copied().unwrap_or(self.sigma);
-        1.0 / (s * s)
-    }
-
-    /// The cached recurrence factor of axis `q`, or computed now if not cached.
-    #[inline]
-    fn gamma_of(&self, q: usize, inv_s2: f64) -> Option<f64> {
-        match self.gamma.get(q) {
-            Some(&g) if self.gamma.len() == self.axes.len() => g,
-            _ => grid_gamma(&self.axes[q], inv_s2),
-        }
-    }
-
-    /// The factors of `ψ_m(0)`: each axis evaluated at 0 by the same code as at any other
-    /// point, so that `t(goal) = 0` exactly.
-    fn goal_factors(&self) -> [[f64; MAX_PER_AXIS]; 2] {
-        let mut e = [[1.0f64; MAX_PER_AXIS]; 2];
-        for (q, ax) in self.axes.iter().enumerate() {
-            let inv_s2 = self.inv_s2(q);
-            gauss_axis(0.0, ax, inv_s2, self.gamma_of(q, inv_s2), &mut e[q]);
-        }
-        e
-    }
-
-    /// The layer's weights.
-    pub fn weights(&self) -> &[f64] {
-        &self.w
-    }
-
-    /// `Σ_b e1_b Σ_a w_ab e0_a` at the goal, in exactly the order [`Layer::eval`] sums it at any
-    /// point, so that `t(goal) = 0` bit for bit.
-    fn goal_sum(&self, eg: &[[f64; MAX_PER_AXIS]; 2]) -> f64 {
-        let n0 = self.axes.first().map_or(1, |a| a.len());
-        let n1 = self.axes.get(1).map_or(1, |a| a.len());
-        let mut t0 = 0.0;
-        for (b, wb) in self.w.chunks_exact(n0).enumerate().take(n1) {
-            let mut s0 = 0.0;
-            for a in 0..n0 {
-                s0 += wb[a] * eg[0][a];
-            }
-            t0 += eg[1][b] * s0;
-        }
-        t0
-    }
-
-    /// Refreshes the caches derived from the centres, σ and the weights.
-    fn prepare(&mut self) {
-        self.gamma = self.axes.iter().enumerate().map(|(q, ax)| grid_gamma(ax, self.inv_s2(q))).collect();
-        let g = self.goal_factors();
-        self.t_goal = Some(self.goal_sum(&g));
-        self.goal = Some(Box::new(g));
-    }
-
-    /// `t(u)`; into `grad` (length d, zero at j), `∇_x t`; into `dpsi` (one per weight), the
-    /// bump values `ψ_m(u) − ψ_m(0)`. The hot path of `f(x)`. Bump `m = (a, b)` is the product
-    /// `e0_a e1_b` of one-dimensional Gaussians, so `t = Σ_b e1_b Σ_a w_ab e0_a − (the same at
-    /// the goal)` and `∇t` share the inner sums: two multiply-adds per bump (the goal term is cached), no bump table
-    /// (`dpsi` is for training's backward pass).
-    ///
-    /// `fac` holds, per coordinate, the factors of the axes; with `in_order` (every earlier
-    /// layer of the warp was just evaluated, in order, with the same `fac`) the axes marked in
-    /// [`Layer::reuse`] are taken from it instead of recomputed: the same values, bit for bit.
-    #[inline]
-    fn eval(
-        &self,
-        x: &[f64],
-        grad: Option<&mut [f64]>,
-        dpsi: Option<&mut [f64]>,
-        fac: &mut AxisFactors,
-        in_order: bool,
-    ) -> f64 {
-        let n0 = self.axes.first().map_or(1, |a| a.len());
-        let n1 = self.axes.get(1).map_or(1, |a| a.len());
-        // The trainer's grids (8 bumps for d = 2, 5 × 5 for d = 3) get loops of constant length.
-        match (n0, n1) {
-            (8, 1) => self.eval_d(Fixed::<8>, Fixed::<1>, x, grad, dpsi, fac, in_order),
-            (5, 5) => self.eval_d(Fixed::<5>, Fixed::<5>, x, grad, dpsi, fac, in_order),
-            _ => self.eval_d(Dynamic(n0), Dynamic(n1), x, grad, dpsi, fac, in_order),
-        }
-    }
-
-    /// [`Layer::eval`] on its own (no earlier layers evaluated), e.g. for the inverse.
-    fn eval_alone(&self, x: &[f64]) -> f64 {
-        let mut fac = [[0.0; MAX_PER_AXIS]; 3];
-        self.eval(x, None, None, &mut fac, false)
-    }
-
-    /// [`Layer::eval`] with the grid's sizes `n0 × n1` as loop dimensions.
-    #[allow(clippy::too_many_arguments)]
-    #[inline(always)]
-    fn eval_d<D0: Dim, D1: Dim>(
-        &self,
-        n0: D0,
-        n1: D1,
-        x: &[f64],
-        grad: Option<&mut [f64]>,
-        dpsi: Option<&mut [f64]>,
-        fac: &mut AxisFactors,
-        in_order: bool,
-    ) -> f64 {
-        let (n0, n1) = (n0.get(), n1.get());
-        let inv_s2 = [self.inv_s2(0), self.inv_s2(1)];
-        let mut u = [0.0f64; 2];
-        let mut coord = [0usize; 2];
-        let mut q = 0;
-        for (i, &xi) in x.iter().enumerate().take(3) {
-            if i != self.j && q < 2 {
-                u[q] = xi;
-                coord[q] = i;
-                q += 1;
-            }
-        }
-        for (q, ax) in self.axes.iter().enumerate().take(2) {
-            if !(in_order && self.reuse[q]) {
-                let n = if q == 0 { n0 } else { n1 };
-                gauss_axis(u[q], &ax[..n], inv_s2[q], self.gamma_of(q, inv_s2[q]), &mut fac[coord[q]][..n]);
-            }
-        }
-        let e: [&[f64; MAX_PER_AXIS]; 2] =
-            [&fac[coord[0]], if self.axes.len() > 1 { &fac[coord[1]] } else { &ONES }];
-        let computed;
-        let eg: &[[f64; MAX_PER_AXIS]; 2] = match &self.goal {
-            Some(g) => g,
-            None => {
-                computed = self.goal_factors();
-                &computed
-            }
-        };
-        // e0_a ∂(log e0_a)/∂u0 = −e0_a (u0 − c_a)/σ².
-        let mut er0 = [0.0f64; MAX_PER_AXIS];
-        if let Some(ax) = self.axes.first() {
-            for (a, &c) in ax[..n0].iter().enumerate() {
-                er0[a] = -e[0][a] * (u[0] - c) * inv_s2[0];
-            }
-        }
-        let (e0, g0f) = (&e[0][..n0], &eg[0][..n0]);
-        let (mut t1, mut g0, mut g1) = (0.0, 0.0, 0.0);
-        for (b, wb) in self.w.chunks_exact(n0).enumerate().take(n1) {
-            let (mut sw, mut sr) = (0.0, 0.0);
-            for a in 0..n0 {
-                let w = wb[a];
-                sw += w * e0[a];
-                sr += w * er0[a];
-            }
-            let e1 = e[1][b];
-            t1 += e1 * sw;
-            g0 += e1 * sr;
-            if let Some(ax) = self.axes.get(1) {
-                g1 += -(u[1] - ax[b]) * inv_s2[1] * e1 * sw;
-            }
-        }
-        let t0 = match self.t_goal {
-            Some(t0) => t0,
-            None => self.goal_sum(eg),
-        };
-        if let Some(out) = dpsi {
-            for b in 0..n1 {
-                for a in 0..n0 {
-                    out[b * n0 + a] = e0[a] * e[1][b] - g0f[a] * eg[1][b];
-                }
-            }
-        }
-        if let Some(gr) = grad {
-            let g = [g0, g1];
-            let mut q = 0;
-            for (i, gi) in gr.iter_mut().enumerate() {
-                if i == self.j {
-                    *gi = 0.0;
-                } else {
-                    *gi = if q < 2 { g[q] } else { 0.0 };
-                    q += 1;
-                }
-            }
-        }
-        // At the goal every factor equals its goal value and t1 is summed as goal_sum sums t0,
-        // so t1 == t0 bit for bit.
-        t1 - t0
-    }
 }
 
 impl Warp {
@@ -537,63 +147,6 @@ impl Warp {
         }
         self.build_fast();
     }
-
-    /// Copy the layers into [`FastWarp`] if they have one of its shapes.
-    fn build_fast(&mut self) {
-        let d = self.d;
-        let all = |ls: &[Layer]| ls.len() <= FAST_MAX_LAYERS && !ls.is_empty();
-        self.fast = FastCache(match d {
-            2 if all(&self.layers) => self
-                .layers
-                .iter()
-                .map(|l| FastLayer::from_layer(l, d))
-                .collect::<Option<Vec<_>>>()
-                .map(FastWarp::G8x1),
-            3 if all(&self.layers) => self
-                .layers
-                .iter()
-                .map(|l| FastLayer::from_layer(l, d))
-                .collect::<Option<Vec<_>>>()
-                .map(FastWarp::G5x5),
-            _ => None,
-        });
-    }
-
-    /// [`Warp::pull_back`] through fixed-size layers (`D` = d); the same operations in the
-    /// same order as the general code.
-    #[inline(always)]
-    fn pull_back_fast<const D: usize, const N0: usize, const N1: usize, F: FnMut(&[f64], &mut [f64])>(
-        &self,
-        layers: &[FastLayer<N0, N1>],
-        x: &[f64],
-        out: &mut [f64],
-        mut field: F,
-    ) {
-        let mut y = [0.0f64; D];
-        for i in 0..D {
-            y[i] = (x[i] - self.centre[i]) / self.scale;
-        }
-        let mut fac = [[0.0f64; 8]; 3];
-        let mut grads = [[0.0f64; D]; FAST_MAX_LAYERS];
-        for (l, g) in layers.iter().zip(grads.iter_mut()) {
-            let t = l.eval(&y, g, &mut fac);
-            y[l.j] += t;
-        }
-        let mut z = [0.0f64; D];
-        for i in 0..D {
-            z[i] = self.centre[i] + self.scale * y[i];
-        }
-        let out = &mut out[..D];
-        field(&z, out);
-        for (l, g) in layers.iter().zip(grads.iter()).rev() {
-            let mut s = 0.0;
-            for i in 0..D {
-                s += g[i] * out[i];
-            }
-            out[l.j] -= s;
-        }
-    }
-
     /// Number of weights.
     pub fn n_weights(&self) -> usize {
         self.layers.iter().map(|l| l.w.len()).sum()
@@ -609,17 +162,17 @@ impl Warp {
         self.layers.iter().all(|l| l.w.iter().all(|&w| w == 0.0))
     }
 
-    /// Check shapes and finiteness; `what` names the problem.
-    pub fn validate(&self) -> std::result::Result<(), String> {
+    /// Check shapes and finiteness ([`LearnerError::Model`] naming the layer).
+    pub fn validate(&self) -> Result<()> {
+        let bad = |part: String, problem: String| LearnerError::model("warp", part, problem);
         if !(2..=3).contains(&self.d) || self.centre.len() != self.d {
-            return Err(format!(
-                "warp: dimension {} (2 or 3 supported) with a centre of length {}",
-                self.d,
-                self.centre.len()
+            return Err(bad(
+                "dimension".into(),
+                format!("{} (2 or 3 supported) with a centre of length {}", self.d, self.centre.len()),
             ));
         }
         if !(self.scale > 0.0 && self.scale.is_finite()) {
-            return Err(format!("warp: scale {} must be > 0", self.scale));
+            return Err(bad("scale".into(), format!("{} must be > 0", self.scale)));
         }
         for (i, l) in self.layers.iter().enumerate() {
             let n: usize = l.axes.iter().map(|a| a.len()).product();
@@ -628,26 +181,28 @@ impl Warp {
                 || l.axes.iter().any(|a| a.is_empty() || a.len() > MAX_PER_AXIS)
                 || n != l.w.len()
             {
-                return Err(format!(
-                    "warp layer {i}: coordinate {}, {} axes of sizes {:?} (1..={MAX_PER_AXIS} each) for {} weights",
-                    l.j,
-                    l.axes.len(),
-                    l.axes.iter().map(|a| a.len()).collect::<Vec<_>>(),
-                    l.w.len()
+                return Err(bad(
+                    format!("layer {i}"),
+                    format!(
+                        "coordinate {}, {} axes of sizes {:?} (1..={MAX_PER_AXIS} each) for {} weights",
+                        l.j,
+                        l.axes.len(),
+                        l.axes.iter().map(|a| a.len()).collect::<Vec<_>>(),
+                        l.w.len()
+                    ),
                 ));
             }
             if !l.axis_sigma.is_empty() && l.axis_sigma.len() != l.axes.len() {
-                return Err(format!(
-                    "warp layer {i}: {} bump widths for {} axes",
-                    l.axis_sigma.len(),
-                    l.axes.len()
+                return Err(bad(
+                    format!("layer {i}"),
+                    format!("{} bump widths for {} axes", l.axis_sigma.len(), l.axes.len()),
                 ));
             }
             if !(l.sigma > 0.0)
                 || l.axis_sigma.iter().any(|&s| !(s > 0.0))
                 || l.w.iter().chain(l.axes.iter().flatten()).chain(&l.axis_sigma).any(|v| !v.is_finite())
             {
-                return Err(format!("warp layer {i}: non-finite or non-positive parameters"));
+                return Err(bad(format!("layer {i}"), "non-finite or non-positive parameters".into()));
             }
         }
         Ok(())
@@ -796,6 +351,7 @@ impl Warp {
 
 #[cfg(test)]
 mod tests {
+    use super::layer::{gauss_axis, grid_gamma};
     use super::*;
 
     fn warp(d: usize) -> Warp {
