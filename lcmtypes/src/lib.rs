@@ -102,7 +102,7 @@ mod tests {
     #[test]
     fn registry_is_sorted_unique_and_matches_the_types() {
         let all = all_types();
-        assert!(all.len() >= 17);
+        assert!(all.len() >= 18);
         assert!(all.windows(2).all(|w| w[0].0 < w[1].0), "sorted by name");
         let mut fps: Vec<u64> = all.iter().map(|(_, f)| *f).collect();
         fps.sort();
@@ -133,6 +133,7 @@ mod tests {
             Heartbeat,
             JointCommand,
             JointState,
+            NodeConfig,
             PlanRequest,
             PlanStatus,
             PoseCommand,

@@ -7,6 +7,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use lcmtypes::{cdsp, LcmMessage};
 use nodes::lab::demonstrator::SessionConfig;
 use nodes::lab::generator::{GeneratorConfig, PoseGenerator};
+use nodes::lab::registry::{ENDPOINT_STATE, PLAN_REQUEST, POSE_COMMAND};
 use nodes::runtime::NodeHost;
 
 fn bench(c: &mut Criterion) {
@@ -31,7 +32,7 @@ fn bench(c: &mut Criterion) {
         goal_orientation: goal.orientation.to_array(),
         ..Default::default()
     };
-    h.deliver(0, "PLAN_REQUEST", &req.encode().unwrap());
+    h.deliver(0, PLAN_REQUEST.name(), &req.encode().unwrap());
     // A pose 10 cm and ~30° from the goal: the dynamics are busy, the plan never converges.
     let q = learner::quat::step(&goal.orientation, &nalgebra::Vector3::new(0.3, -0.2, 0.4), 1.0);
     let es = cdsp::EndpointState {
@@ -46,8 +47,8 @@ fn bench(c: &mut Criterion) {
     c.bench_function("generator: endpoint state -> pose command", |b| {
         b.iter(|| {
             t += 10_000;
-            let out = h.deliver(t, "ENDPOINT_STATE", &bytes);
-            assert!(out.iter().any(|o| o.channel == "POSE_COMMAND"));
+            let out = h.deliver(t, ENDPOINT_STATE.name(), &bytes);
+            assert!(out.iter().any(|o| o.channel == POSE_COMMAND.name()));
             out
         })
     });

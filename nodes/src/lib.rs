@@ -5,7 +5,10 @@
 //! Only this crate (and the tools that launch nodes) links the LCM C library; `learner` and
 //! `robot` stay pure.
 
+mod error;
 pub mod lab;
 pub mod lcm;
 pub mod runtime;
 pub mod shell;
+
+pub use error::NodeError;

@@ -15,6 +15,7 @@ use crate::runtime::lockstep::{
     ack_url_for, run_follower_host, run_master_host, AckPath, FollowerHooks, MasterOptions,
 };
 use crate::runtime::{Node, NodeHost, NodeStats};
+use crate::NodeError;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -97,17 +98,17 @@ fn install_signal_handlers() -> Arc<AtomicBool> {
 }
 
 /// Runs `node` as `opts` says until the session ends, the node stops, or a signal arrives.
-pub fn run<N: Node>(node: N, opts: &ShellOptions) -> Result<NodeStats, String> {
+pub fn run<N: Node>(node: N, opts: &ShellOptions) -> Result<NodeStats, NodeError> {
     let stop = install_signal_handlers();
     let url = if opts.url.is_empty() {
         std::env::var("LCM_DEFAULT_URL").unwrap_or_default()
     } else {
         opts.url.clone()
     };
-    let lcm = Arc::new(Lcm::new(&url).map_err(|e| e.to_string())?);
+    let lcm = Arc::new(Lcm::new(&url)?);
     let name = node.name().to_owned();
     let host = NodeHost::new(node, opts.seed).with_heartbeat(opts.heartbeat_us);
-    let acks = || -> Result<AckPath, String> {
+    let acks = || -> Result<AckPath, NodeError> {
         let ack_url = match &opts.ack_url {
             Some(u) if u.is_empty() => None,
             Some(u) => Some(u.clone()),
@@ -115,9 +116,7 @@ pub fn run<N: Node>(node: N, opts: &ShellOptions) -> Result<NodeStats, String> {
         };
         match ack_url {
             None => Ok(AckPath::Shared),
-            Some(u) => {
-                Ok(AckPath::Separate(Arc::new(Lcm::new(&u).map_err(|e| format!("ack URL {u}: {e}"))?)))
-            }
+            Some(u) => Ok(AckPath::Separate(Arc::new(Lcm::new(&u)?))),
         }
     };
     let r = match &opts.mode {
@@ -129,11 +128,11 @@ pub fn run<N: Node>(node: N, opts: &ShellOptions) -> Result<NodeStats, String> {
                 record_inputs: opts.record_inputs.clone(),
                 record_outputs: opts.record_outputs.clone(),
             };
-            run_live_host(host, &lo, lcm, stop).map_err(|e| e.to_string())
+            run_live_host(host, &lo, lcm, stop).map_err(NodeError::from)
         }
         Mode::Follower => {
             let hooks = FollowerHooks { status_file: opts.status_file.clone() };
-            run_follower_host(host, lcm, &acks()?, &hooks, stop).map_err(|e| e.to_string())
+            run_follower_host(host, lcm, &acks()?, &hooks, stop).map_err(NodeError::from)
         }
         Mode::Master { followers, max_ticks, realtime } => {
             let mo = MasterOptions {
@@ -143,7 +142,7 @@ pub fn run<N: Node>(node: N, opts: &ShellOptions) -> Result<NodeStats, String> {
                 ack_timeout: opts.ack_timeout,
                 realtime: *realtime,
             };
-            run_master_host(host, followers.clone(), lcm, &acks()?, &mo, stop).map_err(|e| e.to_string())
+            run_master_host(host, followers.clone(), lcm, &acks()?, &mo, stop).map_err(NodeError::from)
         }
     };
     match &r {

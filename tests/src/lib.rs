@@ -60,13 +60,13 @@ pub fn wait_until(timeout: Duration, mut f: impl FnMut() -> bool) -> bool {
 /// is looked up from this test binary's directory (`<target>/release/deps`), where
 /// `cargo test --release --workspace` builds it; panics with how to build it if it is missing.
 pub fn logger_command(url: &str, path: &std::path::Path) -> std::process::Command {
-    let shim = queue_shim().unwrap_or_else(|e| panic!("{e}"));
-    nodes::lcm::logger::logger_command(url, path, &shim)
+    nodes::lcm::logger::logger_command(url, path, &queue_shim())
 }
 
-/// The `liblcm_queue_shim.so` of the target directory this test binary was built in.
-pub fn queue_shim() -> Result<std::path::PathBuf, String> {
-    let exe = std::env::current_exe().map_err(|e| format!("locating the test binary: {e}"))?;
-    let dir = exe.parent().ok_or("the test binary has no parent directory")?;
-    nodes::lcm::logger::find_queue_shim(dir)
+/// The `liblcm_queue_shim.so` of the target directory this test binary was built in; panics
+/// with how to build it if it is missing.
+pub fn queue_shim() -> std::path::PathBuf {
+    let exe = std::env::current_exe().expect("locating the test binary");
+    let dir = exe.parent().expect("the test binary has a parent directory");
+    nodes::lcm::logger::find_queue_shim(dir).unwrap_or_else(|e| panic!("{e}"))
 }

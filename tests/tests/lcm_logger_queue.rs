@@ -72,7 +72,7 @@ const SIGSTOP: i32 = 19;
 fn burst_through_logger(port: u16, with_shim: bool, dir: &Path) -> Outcome {
     let url = udpm_url(port);
     let path = dir.join(format!("burst-{port}.lcmlog"));
-    let shim = queue_shim().unwrap_or_else(|e| panic!("{e}"));
+    let shim = queue_shim();
     let mut cmd = nodes::lcm::logger::logger_command(&url, &path, &shim);
     if !with_shim {
         cmd.env_remove("LD_PRELOAD");

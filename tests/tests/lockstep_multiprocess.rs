@@ -11,7 +11,8 @@ use integration_tests::{udpm_url, wait_until, ChildGuard};
 use nodes::lcm::Lcm;
 use nodes::runtime::lockstep::{run_follower_host, AckPath, FollowerHooks};
 use nodes::runtime::NodeHost;
-use nodes::runtime::{Context, Node};
+use nodes::runtime::{Context, Node, Raw};
+use nodes::NodeError;
 use std::collections::BTreeMap;
 use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -21,14 +22,15 @@ use std::time::Duration;
 struct Recorder(Arc<Mutex<BTreeMap<String, Vec<Vec<u8>>>>>);
 
 impl Node for Recorder {
+    type Input = Raw;
     fn name(&self) -> &str {
         "recorder"
     }
     fn subscriptions(&self) -> Vec<String> {
         ["STATE", "CMD_A", "CMD_B", "PEER_A", "PEER_B"].iter().map(|s| s.to_string()).collect()
     }
-    fn on_message(&mut self, _ctx: &mut Context<'_>, ch: &str, d: &[u8]) -> Result<(), String> {
-        self.0.lock().unwrap().entry(ch.to_string()).or_default().push(d.to_vec());
+    fn on_message(&mut self, _ctx: &mut Context<'_>, m: Raw) -> Result<(), NodeError> {
+        self.0.lock().unwrap().entry(m.channel).or_default().push(m.data);
         Ok(())
     }
 }

@@ -7,11 +7,15 @@ use nodes::lcm::eventlog::EventLog;
 use nodes::lcm::Lcm;
 use nodes::runtime::live::{run_live, LiveOptions};
 use nodes::runtime::replay::{replay_log, ReplayMode};
-use nodes::runtime::{Context, Node, Outgoing, TimerId};
+use nodes::runtime::{Channel, Context, Node, Outgoing, TimerId, Typed};
+use nodes::NodeError;
 use rand::Rng;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::Duration;
+
+const DET_OUT: Channel<cdsp::SimClock> = Channel::new("DET_OUT");
+const DET_HB: Channel<cdsp::Heartbeat> = Channel::new("DET_HB");
 
 /// Filters incoming ticks with state, answers each with its clock, and on a timer publishes a
 /// heartbeat carrying a random number: outputs depend on input order, timing, the RNG and timers.
@@ -22,6 +26,7 @@ struct Smoother {
 }
 
 impl Node for Smoother {
+    type Input = Typed<cdsp::SimClock>;
     fn name(&self) -> &str {
         "smoother"
     }
@@ -31,15 +36,12 @@ impl Node for Smoother {
     fn timers(&self) -> Vec<(TimerId, i64)> {
         vec![(0, 20_000)]
     }
-    fn on_message(&mut self, ctx: &mut Context<'_>, _ch: &str, data: &[u8]) -> Result<(), String> {
-        let m = cdsp::SimClock::decode(data).map_err(|e| e.to_string())?;
+    fn on_message(&mut self, ctx: &mut Context<'_>, m: Typed<cdsp::SimClock>) -> Result<(), NodeError> {
         self.received += 1;
-        self.acc = (self.acc * 7 + m.tick) % 1_000_003;
-        let out = cdsp::SimClock::new(ctx.now(), self.acc);
-        ctx.publish_raw("DET_OUT", out.encode().unwrap());
-        Ok(())
+        self.acc = (self.acc * 7 + m.msg.tick) % 1_000_003;
+        ctx.publish(&DET_OUT, &cdsp::SimClock::new(ctx.now(), self.acc))
     }
-    fn on_timer(&mut self, ctx: &mut Context<'_>, _id: TimerId) {
+    fn on_timer(&mut self, ctx: &mut Context<'_>, _id: TimerId) -> Result<(), NodeError> {
         self.seq += 1;
         let hb = cdsp::Heartbeat {
             utime: ctx.now(),
@@ -51,7 +53,7 @@ impl Node for Smoother {
             published: 0,
             errors: 0,
         };
-        ctx.publish_raw("DET_HB", hb.encode().unwrap());
+        ctx.publish(&DET_HB, &hb)
     }
 }
 
@@ -94,7 +96,7 @@ fn live_record_then_replay_is_byte_identical_twice() {
         run_live(Smoother { acc: 1, seq: 0, received: 0 }, &opts, Arc::new(AtomicBool::new(false))).unwrap();
     publisher.join().unwrap();
     assert_eq!(stats.received, 41, "all 40 ticks and the malformed message were delivered");
-    assert_eq!(stats.errors, 1);
+    assert_eq!((stats.errors, stats.undecodable), (0, 1));
 
     let live = read_outputs(&outputs);
     assert!(live.iter().filter(|o| o.channel == "DET_OUT").count() == 40);
@@ -103,7 +105,8 @@ fn live_record_then_replay_is_byte_identical_twice() {
         let run =
             replay_log(Smoother { acc: 1, seq: 0, received: 0 }, &inputs, 99, ReplayMode::Live).unwrap();
         assert_eq!(run.outputs, live, "replay must publish exactly what the live run published");
-        assert_eq!(run.stats.errors, 1);
+        assert_eq!(run.stats.undecodable, 1);
+        assert!(run.persisted.is_empty());
     }
     // A different seed changes the heartbeats: the comparison above can fail.
     let other = replay_log(Smoother { acc: 1, seq: 0, received: 0 }, &inputs, 100, ReplayMode::Live).unwrap();

@@ -42,6 +42,6 @@ fn main() -> anyhow::Result<()> {
         max_ticks: a.max_ticks,
         realtime: a.realtime,
     });
-    nodes::shell::run(node, &opts).map_err(anyhow::Error::msg)?;
+    nodes::shell::run(node, &opts)?;
     Ok(())
 }

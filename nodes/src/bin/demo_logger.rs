@@ -21,6 +21,6 @@ fn main() -> anyhow::Result<()> {
     common::init_logging();
     let a = Args::parse();
     let node = nodes::lab::demo_logger::DemoLogger::new(robot::Arm::Left, Some(a.dataset))?;
-    nodes::shell::run(node, &a.common.shell(Mode::Follower)).map_err(anyhow::Error::msg)?;
+    nodes::shell::run(node, &a.common.shell(Mode::Follower))?;
     Ok(())
 }

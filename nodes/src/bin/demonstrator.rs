@@ -44,7 +44,7 @@ fn main() -> anyhow::Result<()> {
         seed: a.common.seed,
         ..SessionConfig::default()
     };
-    let node = Demonstrator::new(cfg).map_err(anyhow::Error::msg)?;
-    nodes::shell::run(node, &a.common.shell(Mode::Follower)).map_err(anyhow::Error::msg)?;
+    let node = Demonstrator::new(cfg)?;
+    nodes::shell::run(node, &a.common.shell(Mode::Follower))?;
     Ok(())
 }

@@ -21,7 +21,6 @@ fn main() -> anyhow::Result<()> {
     common::init_logging();
     let a = Args::parse();
     let cfg = GeneratorConfig { timeout_s: a.timeout_s, ..GeneratorConfig::default() };
-    nodes::shell::run(PoseGenerator::new(cfg), &a.common.shell(Mode::Follower))
-        .map_err(anyhow::Error::msg)?;
+    nodes::shell::run(PoseGenerator::new(cfg), &a.common.shell(Mode::Follower))?;
     Ok(())
 }

@@ -22,6 +22,6 @@ fn main() -> anyhow::Result<()> {
     common::init_logging();
     let a = Args::parse();
     let node = nodes::lab::recorder::Recorder::create(&a.out)?;
-    nodes::shell::run(node, &a.common.shell(Mode::Follower)).map_err(anyhow::Error::msg)?;
+    nodes::shell::run(node, &a.common.shell(Mode::Follower))?;
     Ok(())
 }

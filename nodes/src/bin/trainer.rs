@@ -4,6 +4,7 @@
 mod common;
 
 use clap::Parser;
+use nodes::lab::trainer::{Trainer, TrainerConfig};
 use nodes::shell::Mode;
 use std::path::PathBuf;
 
@@ -25,13 +26,8 @@ struct Args {
 fn main() -> anyhow::Result<()> {
     common::init_logging();
     let a = Args::parse();
-    let mut demos = Vec::new();
-    if let Some(d) = &a.dataset {
-        for t in &a.tasks {
-            demos.extend(nodes::lab::demo_logger::load_all(d, t).map_err(anyhow::Error::msg)?);
-        }
-    }
-    let node = nodes::lab::trainer::Trainer::new(Some(a.models), demos);
-    nodes::shell::run(node, &a.common.shell(Mode::Follower)).map_err(anyhow::Error::msg)?;
+    let cfg = TrainerConfig { models: Some(a.models), dataset: a.dataset, tasks: a.tasks };
+    let node = Trainer::from_config(cfg)?;
+    nodes::shell::run(node, &a.common.shell(Mode::Follower))?;
     Ok(())
 }

@@ -4,14 +4,15 @@
 //! joint trajectory with forward kinematics into gripper poses (quaternions on one hemisphere),
 //! trims the still start and end, estimates linear / angular velocities and accelerations by
 //! first-order forward differences with a third-order median filter (Algorithm 1 step 2),
-//! persists the demonstration atomically (`<dir>/<task>/demo_<id>.json`, written to a temporary
-//! file then renamed) and publishes it on `DEMONSTRATION`. DISCARD, or a START while recording,
-//! drops the recording with a message; a finished demonstration is never lost.
+//! persists the demonstration through the executor (`<dir>/<task>/demo_<id>.json`, see
+//! [`crate::runtime::persist`]) and, once it is on disk, publishes it on `DEMONSTRATION`.
+//! DISCARD, or a START while recording, drops the recording with a message; a finished
+//! demonstration is never lost.
 
-use super::channels as ch;
+use super::registry as reg;
 use crate::runtime::{Context, Node};
+use crate::NodeError;
 use lcmtypes::cdsp;
-use lcmtypes::LcmMessage;
 use learner::demo::median3;
 use learner::quat::{align_hemisphere, angular_velocity, Quat};
 use nalgebra::Vector3;
@@ -22,6 +23,24 @@ struct Recording {
     task: String,
     demo_id: i64,
     samples: Vec<(i64, JointVector)>,
+}
+
+/// Demo logger settings (its table in the session spec, and what it publishes as its
+/// configuration).
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DemoLoggerConfig {
+    /// The arm it records.
+    pub arm: Arm,
+    /// Dataset directory (demonstrations go to DIR/<task>/demo_<id>.json); none: publish only.
+    pub dataset: Option<PathBuf>,
+}
+
+impl Default for DemoLoggerConfig {
+    /// The lab's: the left arm, into `demos` (of the session's output directory).
+    fn default() -> Self {
+        Self { arm: Arm::Left, dataset: Some("demos".into()) }
+    }
 }
 
 /// The demo logger. See the module docs.
@@ -38,9 +57,24 @@ pub struct DemoLogger {
 /// Fewer samples than this is not a demonstration (0.2 s at 100 Hz).
 pub const MIN_SAMPLES: usize = 20;
 
+crate::node_input! {
+    /// What the demo logger receives.
+    pub enum DemoLoggerInput {
+        /// Start, stop, discard.
+        DemoControl(cdsp::DemoControl) = reg::DEMO_CONTROL,
+        /// The arm's joint angles.
+        JointState(cdsp::JointState) = reg::JOINT_STATE,
+    }
+}
+
 impl DemoLogger {
+    /// A logger as `cfg` says.
+    pub fn from_config(cfg: &DemoLoggerConfig) -> Result<Self, NodeError> {
+        Self::new(cfg.arm, cfg.dataset.clone())
+    }
+
     /// A logger for `arm`, persisting into `dir` (None: publish only).
-    pub fn new(arm: Arm, dir: Option<PathBuf>) -> Result<Self, robot::RobotError> {
+    pub fn new(arm: Arm, dir: Option<PathBuf>) -> Result<Self, NodeError> {
         Ok(Self {
             arm,
             model: Baxter::new()?.arm(arm).clone(),
@@ -60,33 +94,33 @@ impl DemoLogger {
         }
     }
 
-    fn finish(&mut self, ctx: &mut Context<'_>) -> Result<(), String> {
-        let rec = self.rec.take().ok_or("STOP without a recording in progress")?;
+    fn finish(&mut self, ctx: &mut Context<'_>) -> Result<(), NodeError> {
+        let rec = self
+            .rec
+            .take()
+            .ok_or_else(|| NodeError::rejected("STOP", "no recording in progress (START first)"))?;
         let msg =
             build_demonstration(&self.model, self.arm, &rec.task, rec.demo_id, &rec.samples, ctx.now())?;
         if let Some(dir) = &self.dir {
-            persist(dir, &msg).map_err(|e| format!("demo {} of {} NOT saved: {e}", rec.demo_id, rec.task))?;
+            let path = demo_file(dir, &msg.task, msg.demo_id);
+            let json = serde_json::to_vec(&lcmtypes::LcmMessage::to_json(&msg)).map_err(|e| {
+                NodeError::rejected(format!("demo {} of {}", rec.demo_id, rec.task), e.to_string())
+            })?;
+            ctx.persist(path, json)?;
         }
         self.saved += 1;
         self.last_note = format!("saved demo {} of {} ({} samples)", rec.demo_id, rec.task, msg.num_samples);
-        ctx.publish_raw(ch::DEMONSTRATION, msg.encode().map_err(|e| e.to_string())?);
-        Ok(())
+        ctx.publish(&reg::DEMONSTRATION, &msg)
     }
 }
 
-/// Writes a demonstration as JSON atomically: a temporary file in the same directory, then rename.
-pub fn persist(dir: &Path, msg: &cdsp::Demonstration) -> std::io::Result<PathBuf> {
-    let d = dir.join(&msg.task);
-    std::fs::create_dir_all(&d)?;
-    let path = d.join(format!("demo_{}.json", msg.demo_id));
-    let tmp = d.join(format!(".demo_{}.json.tmp", msg.demo_id));
-    std::fs::write(&tmp, serde_json::to_vec(&msg.to_json()).map_err(std::io::Error::other)?)?;
-    std::fs::rename(&tmp, &path)?;
-    Ok(path)
+/// Where demonstration `id` of `task` is persisted under the dataset directory `dir`.
+pub fn demo_file(dir: &Path, task: &str, id: i64) -> PathBuf {
+    dir.join(task).join(format!("demo_{id}.json"))
 }
 
 /// Loads every persisted demonstration of `task` from `dir`, in demo-id order.
-pub fn load_all(dir: &Path, task: &str) -> Result<Vec<cdsp::Demonstration>, String> {
+pub fn load_all(dir: &Path, task: &str) -> Result<Vec<cdsp::Demonstration>, NodeError> {
     let d = dir.join(task);
     let mut out = Vec::new();
     let entries = match std::fs::read_dir(&d) {
@@ -98,10 +132,12 @@ pub fn load_all(dir: &Path, task: &str) -> Result<Vec<cdsp::Demonstration>, Stri
         if p.extension().is_some_and(|x| x == "json")
             && !p.file_name().unwrap().to_string_lossy().starts_with('.')
         {
-            let text = std::fs::read_to_string(&p).map_err(|e| format!("{}: {e}", p.display()))?;
-            let v: serde_json::Value =
-                serde_json::from_str(&text).map_err(|e| format!("{}: {e}", p.display()))?;
-            out.push(cdsp::Demonstration::from_json(&v).map_err(|e| format!("{}: {e}", p.display()))?);
+            let load = |problem: String| NodeError::Load { path: p.clone(), problem };
+            let text = std::fs::read_to_string(&p).map_err(|e| load(e.to_string()))?;
+            let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| load(e.to_string()))?;
+            let d = <cdsp::Demonstration as lcmtypes::LcmMessage>::from_json(&v)
+                .map_err(|e| load(e.to_string()))?;
+            out.push(d);
         }
     }
     out.sort_by_key(|d| d.demo_id);
@@ -133,12 +169,15 @@ pub fn build_demonstration(
     demo_id: i64,
     samples: &[(i64, JointVector)],
     utime: i64,
-) -> Result<cdsp::Demonstration, String> {
+) -> Result<cdsp::Demonstration, NodeError> {
+    let what = || format!("demo {demo_id} of {task}");
     if samples.len() < MIN_SAMPLES {
-        return Err(format!("demo {demo_id} of {task}: only {} samples (need {MIN_SAMPLES})", samples.len()));
+        return Err(NodeError::rejected(
+            what(),
+            format!("only {} samples (need {MIN_SAMPLES})", samples.len()),
+        ));
     }
-    let poses: Vec<robot::Pose> =
-        samples.iter().map(|(_, q)| model.fk(q)).collect::<Result<_, _>>().map_err(|e| e.to_string())?;
+    let poses: Vec<robot::Pose> = samples.iter().map(|(_, q)| model.fk(q)).collect::<Result<_, _>>()?;
     // Trim the still start (before the hand moved 1 mm) and the still end (after it came within
     // 0.5 mm of where it stopped): a still point away from the goal would teach a fixed point.
     let first = poses[0].position;
@@ -149,7 +188,7 @@ pub fn build_demonstration(
         .rposition(|p| (p.position - last).norm() > 5e-4)
         .map_or(poses.len() - 1, |i| (i + 1).min(poses.len() - 1));
     if e <= s + MIN_SAMPLES {
-        return Err(format!("demo {demo_id} of {task}: the arm barely moved"));
+        return Err(NodeError::rejected(what(), "the arm barely moved"));
     }
     let samples = &samples[s..=e];
     let poses = &poses[s..=e];
@@ -188,11 +227,12 @@ pub fn build_demonstration(
 }
 
 impl Node for DemoLogger {
+    type Input = DemoLoggerInput;
     fn name(&self) -> &str {
-        "demo_logger"
+        reg::LabNode::DemoLogger.name()
     }
-    fn subscriptions(&self) -> Vec<String> {
-        vec![ch::DEMO_CONTROL.into(), ch::JOINT_STATE.into()]
+    fn config(&self) -> Option<serde_json::Value> {
+        serde_json::to_value(DemoLoggerConfig { arm: self.arm, dataset: self.dir.clone() }).ok()
     }
     fn status(&self) -> String {
         let rec = self
@@ -201,53 +241,50 @@ impl Node for DemoLogger {
             .map_or("idle".to_string(), |r| format!("recording demo {} of {}", r.demo_id, r.task));
         format!("{rec}; saved {} dropped {}; {}", self.saved, self.dropped, self.last_note)
     }
-    fn on_message(&mut self, ctx: &mut Context<'_>, channel: &str, data: &[u8]) -> Result<(), String> {
-        match channel {
-            ch::JOINT_STATE => {
-                let m = cdsp::JointState::decode(data).map_err(|e| e.to_string())?;
+    fn on_message(&mut self, ctx: &mut Context<'_>, input: DemoLoggerInput) -> Result<(), NodeError> {
+        match input {
+            DemoLoggerInput::JointState(m) => {
                 if let Some(r) = self.rec.as_mut() {
                     if m.arm != self.arm.name() {
                         return Ok(());
                     }
-                    let q: JointVector = m
-                        .position
-                        .as_slice()
-                        .try_into()
-                        .map_err(|_| format!("joint state with {} joints", m.position.len()))?;
+                    let q: JointVector = m.position.as_slice().try_into().map_err(|_| {
+                        NodeError::rejected("joint state", format!("{} joints, not 7", m.position.len()))
+                    })?;
                     if q.iter().any(|x| !x.is_finite()) {
-                        return Err("joint state with non-finite angles".into());
+                        return Err(NodeError::rejected("joint state", "non-finite angles"));
                     }
                     r.samples.push((m.utime, q));
                 }
                 Ok(())
             }
-            ch::DEMO_CONTROL => {
-                let m = cdsp::DemoControl::decode(data).map_err(|e| e.to_string())?;
-                match m.action {
-                    cdsp::DemoControl::START => {
-                        if m.arm != self.arm.name() {
-                            return Err(format!(
-                                "demo for arm {:?}, this logger records the {} arm",
-                                m.arm,
-                                self.arm.name()
-                            ));
-                        }
-                        if m.task.is_empty() {
-                            return Err("demo START without a task name".into());
-                        }
-                        self.drop_recording("interrupted by a new START");
-                        self.rec = Some(Recording { task: m.task, demo_id: m.demo_id, samples: Vec::new() });
-                        Ok(())
+            DemoLoggerInput::DemoControl(m) => match m.action {
+                cdsp::DemoControl::START => {
+                    if m.arm != self.arm.name() {
+                        return Err(NodeError::WrongArm {
+                            input: "demo",
+                            got: m.arm,
+                            node: "logger",
+                            ours: self.arm.name(),
+                        });
                     }
-                    cdsp::DemoControl::STOP => self.finish(ctx),
-                    cdsp::DemoControl::DISCARD => {
-                        self.drop_recording("discarded");
-                        Ok(())
+                    if m.task.is_empty() {
+                        return Err(NodeError::rejected("demo START", "no task name"));
                     }
-                    other => Err(format!("unknown demo control action {other}")),
+                    self.drop_recording("interrupted by a new START");
+                    self.rec = Some(Recording { task: m.task, demo_id: m.demo_id, samples: Vec::new() });
+                    Ok(())
                 }
-            }
-            other => Err(format!("unexpected channel {other}")),
+                cdsp::DemoControl::STOP => self.finish(ctx),
+                cdsp::DemoControl::DISCARD => {
+                    self.drop_recording("discarded");
+                    Ok(())
+                }
+                other => Err(NodeError::rejected(
+                    "demo control",
+                    format!("unknown action {other} (START 1, STOP 2, DISCARD 3)"),
+                )),
+            },
         }
     }
 }
@@ -256,6 +293,7 @@ impl Node for DemoLogger {
 mod tests {
     use super::*;
     use crate::runtime::NodeHost;
+    use lcmtypes::LcmMessage;
 
     fn control(action: i32, id: i64) -> Vec<u8> {
         cdsp::DemoControl { utime: 0, task: "t".into(), arm: "left".into(), action, demo_id: id }
@@ -281,30 +319,30 @@ mod tests {
     fn records_persists_and_publishes_a_demo_and_drops_discarded_ones() {
         let dir = tempfile::tempdir().unwrap();
         let mut h = NodeHost::new(DemoLogger::new(Arm::Left, Some(dir.path().into())).unwrap(), 1);
-        h.deliver(0, ch::DEMO_CONTROL, &control(cdsp::DemoControl::START, 1));
+        h.deliver(0, reg::DEMO_CONTROL.name(), &control(cdsp::DemoControl::START, 1));
         for k in 0..200 {
             let s = (k as f64 / 199.0).min(1.0);
             let mut q = super::super::driver::NEUTRAL;
             q[0] += 0.3 * s * s * (3.0 - 2.0 * s);
-            h.deliver(k * 10_000, ch::JOINT_STATE, &state(k * 10_000, q));
+            h.deliver(k * 10_000, reg::JOINT_STATE.name(), &state(k * 10_000, q));
         }
-        let out = h.deliver(2_000_000, ch::DEMO_CONTROL, &control(cdsp::DemoControl::STOP, 1));
-        assert_eq!(out.iter().filter(|o| o.channel == ch::DEMONSTRATION).count(), 1);
+        let out = h.deliver(2_000_000, reg::DEMO_CONTROL.name(), &control(cdsp::DemoControl::STOP, 1));
+        assert_eq!(out.iter().filter(|o| o.channel == reg::DEMONSTRATION.name()).count(), 1);
         let saved = load_all(dir.path(), "t").unwrap();
         assert_eq!(saved.len(), 1);
         let d = &saved[0];
         assert!(d.num_samples > 150);
         assert_eq!(d.linear_velocity[d.num_samples as usize - 1], [0.0; 3]);
         // A discarded demo leaves nothing behind; a STOP without START is an error.
-        h.deliver(3_000_000, ch::DEMO_CONTROL, &control(cdsp::DemoControl::START, 2));
-        h.deliver(3_010_000, ch::DEMO_CONTROL, &control(cdsp::DemoControl::DISCARD, 2));
-        h.deliver(3_020_000, ch::DEMO_CONTROL, &control(cdsp::DemoControl::STOP, 2));
+        h.deliver(3_000_000, reg::DEMO_CONTROL.name(), &control(cdsp::DemoControl::START, 2));
+        h.deliver(3_010_000, reg::DEMO_CONTROL.name(), &control(cdsp::DemoControl::DISCARD, 2));
+        h.deliver(3_020_000, reg::DEMO_CONTROL.name(), &control(cdsp::DemoControl::STOP, 2));
         assert_eq!(h.stats().errors, 1);
         assert_eq!(load_all(dir.path(), "t").unwrap().len(), 1);
         // A too-short demo is refused, and the saved one is still there.
-        h.deliver(4_000_000, ch::DEMO_CONTROL, &control(cdsp::DemoControl::START, 3));
-        h.deliver(4_010_000, ch::JOINT_STATE, &state(4_010_000, super::super::driver::NEUTRAL));
-        h.deliver(4_020_000, ch::DEMO_CONTROL, &control(cdsp::DemoControl::STOP, 3));
+        h.deliver(4_000_000, reg::DEMO_CONTROL.name(), &control(cdsp::DemoControl::START, 3));
+        h.deliver(4_010_000, reg::JOINT_STATE.name(), &state(4_010_000, super::super::driver::NEUTRAL));
+        h.deliver(4_020_000, reg::DEMO_CONTROL.name(), &control(cdsp::DemoControl::STOP, 3));
         assert_eq!(h.stats().errors, 2);
         assert_eq!(load_all(dir.path(), "t").unwrap().len(), 1);
     }

@@ -9,10 +9,11 @@
 //! session report and ends the session (`SESSION_END`). Every random choice comes from the
 //! executor-seeded RNG, so a session is reproducible.
 
-use super::channels as ch;
 use super::driver::NEUTRAL;
+use super::registry as reg;
 use super::tasks::{self, Task};
-use crate::runtime::{Context, Node, TimerId};
+use crate::runtime::{Channel, Context, Node, TimerId};
+use crate::NodeError;
 use lcmtypes::cdsp;
 use lcmtypes::LcmMessage;
 use nalgebra::Vector3;
@@ -21,8 +22,10 @@ use serde::Serialize;
 use std::collections::VecDeque;
 use std::path::PathBuf;
 
-/// Session settings.
-#[derive(Debug, Clone)]
+/// Session settings (built from the session spec; what the demonstrator publishes as its
+/// configuration).
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct SessionConfig {
     /// Tasks, by name.
     pub tasks: Vec<String>,
@@ -147,6 +150,22 @@ pub struct Demonstrator {
 const TICK: TimerId = 0;
 const TICK_US: i64 = 10_000;
 
+crate::node_input! {
+    /// What the demonstrator receives.
+    pub enum DemonstratorInput {
+        /// The arm's joints (where a move to a start stands; limit hits).
+        JointState(cdsp::JointState) = reg::JOINT_STATE,
+        /// The gripper pose (trial errors, detours).
+        EndpointState(cdsp::EndpointState) = reg::ENDPOINT_STATE,
+        /// Training answers.
+        TrainStatus(cdsp::TrainStatus) = reg::TRAIN_STATUS,
+        /// Plan answers.
+        PlanStatus(cdsp::PlanStatus) = reg::PLAN_STATUS,
+        /// Saved demonstrations (counted in the report).
+        Demonstration(cdsp::Demonstration) = reg::DEMONSTRATION,
+    }
+}
+
 fn pose7(p: &Pose) -> [f64; 7] {
     let q = p.wxyz();
     [p.position.x, p.position.y, p.position.z, q[0], q[1], q[2], q[3]]
@@ -154,15 +173,14 @@ fn pose7(p: &Pose) -> [f64; 7] {
 
 impl Demonstrator {
     /// A demonstrator for `cfg` (unknown task names are an error listing the known ones).
-    pub fn new(cfg: SessionConfig) -> Result<Self, String> {
+    pub fn new(cfg: SessionConfig) -> Result<Self, NodeError> {
         let mut ts = Vec::new();
         for n in &cfg.tasks {
-            ts.push(
-                tasks::by_name(n)
-                    .ok_or_else(|| format!("unknown task {n:?}; tasks are: {}", tasks::names()))?,
-            );
+            ts.push(tasks::by_name(n).ok_or_else(|| {
+                NodeError::rejected(format!("task {n:?}"), format!("unknown; tasks are: {}", tasks::names()))
+            })?);
         }
-        let model = Baxter::new().map_err(|e| e.to_string())?.arm(Arm::Left).clone();
+        let model = Baxter::new()?.arm(Arm::Left).clone();
         let reports = ts
             .iter()
             .map(|t| TaskReport {
@@ -258,14 +276,11 @@ impl Demonstrator {
         self.steps.push_back(Step::Finish);
     }
 
-    fn publish<M: LcmMessage>(ctx: &mut Context<'_>, channel: &str, m: &M) {
-        match m.encode() {
-            Ok(b) => ctx.publish_raw(channel, b),
-            Err(e) => tracing::error!("{channel}: {e}"),
-        }
+    fn publish<M: LcmMessage>(ctx: &mut Context<'_>, channel: &Channel<M>, m: &M) -> Result<(), NodeError> {
+        ctx.publish(channel, m)
     }
 
-    fn guide(ctx: &mut Context<'_>, active: bool, p: &Pose) {
+    fn guide(ctx: &mut Context<'_>, active: bool, p: &Pose) -> Result<(), NodeError> {
         let g = cdsp::TeachGuide {
             utime: ctx.now(),
             arm: "left".into(),
@@ -274,10 +289,10 @@ impl Demonstrator {
             orientation: p.wxyz(),
             stiffness: 6.0,
         };
-        Self::publish(ctx, ch::TEACH_GUIDE, &g);
+        Self::publish(ctx, &reg::TEACH_GUIDE, &g)
     }
 
-    fn control(ctx: &mut Context<'_>, task: &str, action: i32, id: i64) {
+    fn control(ctx: &mut Context<'_>, task: &str, action: i32, id: i64) -> Result<(), NodeError> {
         let c = cdsp::DemoControl {
             utime: ctx.now(),
             task: task.into(),
@@ -285,10 +300,10 @@ impl Demonstrator {
             action,
             demo_id: id,
         };
-        Self::publish(ctx, ch::DEMO_CONTROL, &c);
+        Self::publish(ctx, &reg::DEMO_CONTROL, &c)
     }
 
-    fn plan_request(ctx: &mut Context<'_>, id: i64, task: &str, goal: &Pose) {
+    fn plan_request(ctx: &mut Context<'_>, id: i64, task: &str, goal: &Pose) -> Result<(), NodeError> {
         let r = cdsp::PlanRequest {
             utime: ctx.now(),
             plan_id: id,
@@ -299,39 +314,35 @@ impl Demonstrator {
             has_start: false,
             ..Default::default()
         };
-        Self::publish(ctx, ch::PLAN_REQUEST, &r);
+        Self::publish(ctx, &reg::PLAN_REQUEST, &r)
     }
 
-    fn write_report(&self) -> Result<(), String> {
+    fn write_report(&self, ctx: &mut Context<'_>) -> Result<(), NodeError> {
         let Some(path) = &self.cfg.report else { return Ok(()) };
         let v = serde_json::json!({ "seed": self.cfg.seed, "tasks": self.reports });
-        if let Some(d) = path.parent() {
-            std::fs::create_dir_all(d).map_err(|e| format!("{}: {e}", d.display()))?;
-        }
-        let tmp = path.with_extension("json.tmp");
-        std::fs::write(&tmp, serde_json::to_string_pretty(&v).expect("report serialises"))
-            .map_err(|e| format!("{}: {e}", tmp.display()))?;
-        std::fs::rename(&tmp, path).map_err(|e| format!("{}: {e}", path.display()))
+        let text = serde_json::to_string_pretty(&v)
+            .map_err(|e| NodeError::rejected("the session report", e.to_string()))?;
+        ctx.persist(path.clone(), text.into_bytes())
     }
 
     /// Advances the script by one tick; returns true when the current step finished.
-    fn run_step(&mut self, ctx: &mut Context<'_>) -> bool {
+    fn run_step(&mut self, ctx: &mut Context<'_>) -> Result<bool, NodeError> {
         let now = ctx.now();
-        let (Some(q), Some(pose)) = (self.q, self.pose) else { return false };
-        let Some(step) = self.steps.front_mut() else { return false };
+        let (Some(q), Some(pose)) = (self.q, self.pose) else { return Ok(false) };
+        let Some(step) = self.steps.front_mut() else { return Ok(false) };
         match step {
             Step::MoveTo { target, deadline, started } => {
                 if !*started {
                     *started = true;
                     *deadline = now + 20_000_000;
-                    Self::guide(ctx, false, &pose);
+                    Self::guide(ctx, false, &pose)?;
                 }
                 let err = q.iter().zip(target.iter()).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
                 if err < 0.008726646 * 0.5 || now > *deadline {
                     if now > *deadline {
                         self.note = format!("move to start timed out ({:.2} deg off)", err.to_degrees());
                     }
-                    return true;
+                    return Ok(true);
                 }
                 let c = cdsp::JointCommand {
                     utime: now,
@@ -342,19 +353,22 @@ impl Demonstrator {
                     command: target.to_vec(),
                     speed_ratio: 0.8,
                 };
-                Self::publish(ctx, ch::JOINT_COMMAND, &c);
-                false
+                Self::publish(ctx, &reg::JOINT_COMMAND, &c)?;
+                Ok(false)
             }
             Step::Demo { task, id, path, t0 } => {
                 let name = self.tasks[*task].name;
-                let t0 = *t0.get_or_insert_with(|| {
-                    Self::control(ctx, name, cdsp::DemoControl::START, *id);
-                    now
-                });
+                let t0 = match *t0 {
+                    Some(t) => t,
+                    None => {
+                        Self::control(ctx, name, cdsp::DemoControl::START, *id)?;
+                        *t0.insert(now)
+                    }
+                };
                 let t = (now - t0) as f64 * 1e-6;
                 let k = ((t / 0.01).round() as usize).min(path.len() - 1);
-                Self::guide(ctx, true, &path[k].1);
-                k + 1 >= path.len()
+                Self::guide(ctx, true, &path[k].1)?;
+                Ok(k + 1 >= path.len())
             }
             Step::Settle { until, then_stop } => {
                 if *until == 0 {
@@ -362,16 +376,16 @@ impl Demonstrator {
                 }
                 if let Some((ti, _)) = then_stop {
                     let goal = self.tasks[*ti].goal;
-                    Self::guide(ctx, true, &goal);
+                    Self::guide(ctx, true, &goal)?;
                 }
                 if now >= *until {
                     if let Some((ti, id)) = then_stop.take() {
-                        Self::control(ctx, self.tasks[ti].name, cdsp::DemoControl::STOP, id);
-                        Self::guide(ctx, false, &pose);
+                        Self::control(ctx, self.tasks[ti].name, cdsp::DemoControl::STOP, id)?;
+                        Self::guide(ctx, false, &pose)?;
                     }
-                    return true;
+                    return Ok(true);
                 }
-                false
+                Ok(false)
             }
             Step::Train { task, sent, deadline } => {
                 let name = self.tasks[*task].name;
@@ -386,15 +400,15 @@ impl Demonstrator {
                         seed: self.cfg.seed as i64,
                         ..Default::default()
                     };
-                    Self::publish(ctx, ch::TRAIN_REQUEST, &r);
-                    return false;
+                    Self::publish(ctx, &reg::TRAIN_REQUEST, &r)?;
+                    return Ok(false);
                 }
                 let rep = &mut self.reports[*task];
                 match &self.train_status {
                     Some(s) if s.task == name && s.state == cdsp::TrainStatus::DONE => {
                         rep.model_hash = s.model_hash.clone();
                         rep.training_message = s.message.clone();
-                        true
+                        Ok(true)
                     }
                     Some(s) if s.task == name && s.state == cdsp::TrainStatus::FAILED => {
                         rep.training_message = s.message.clone();
@@ -419,20 +433,23 @@ impl Demonstrator {
                             }
                         }
                         self.steps.push_front(Step::Settle { until: 0, then_stop: None });
-                        true
+                        Ok(true)
                     }
-                    _ => now > *deadline,
+                    _ => Ok(now > *deadline),
                 }
             }
             Step::Trial { task, idx, target, start, t0, limit_hit, pushed, moved, closest, detour } => {
                 let name = self.tasks[*task].name;
-                let t0v = *t0.get_or_insert_with(|| {
-                    self.plan_status = None;
-                    self.next_plan_id += 1;
-                    Self::plan_request(ctx, self.next_plan_id, name, target);
-                    self.clamped = false;
-                    now
-                });
+                let t0v = match *t0 {
+                    Some(t) => t,
+                    None => {
+                        self.plan_status = None;
+                        self.next_plan_id += 1;
+                        Self::plan_request(ctx, self.next_plan_id, name, target)?;
+                        self.clamped = false;
+                        *t0.insert(now)
+                    }
+                };
                 *limit_hit |= self.clamped;
                 self.clamped = false;
                 let t = (now - t0v) as f64 * 1e-6;
@@ -448,7 +465,7 @@ impl Demonstrator {
                             command: delta.to_vec(),
                             speed_ratio: 0.0,
                         };
-                        Self::publish(ctx, ch::PERTURB, &c);
+                        Self::publish(ctx, &reg::PERTURB, &c)?;
                     }
                 }
                 if let Some((at, off)) = self.cfg.goal_change {
@@ -458,7 +475,7 @@ impl Demonstrator {
                         // A new goal: detours are measured from the approach to it.
                         *closest = f64::INFINITY;
                         self.plan_status = None;
-                        Self::plan_request(ctx, self.next_plan_id, name, target);
+                        Self::plan_request(ctx, self.next_plan_id, name, target)?;
                     }
                 }
                 let d = (pose.position - target.position).norm();
@@ -476,7 +493,7 @@ impl Demonstrator {
                     }
                     _ => None,
                 };
-                let Some(mut reason) = finished else { return false };
+                let Some(mut reason) = finished else { return Ok(false) };
                 let (pe, oe) = pose.distance(target);
                 let ok = reason.is_empty()
                     && pe <= self.cfg.success_tol.0
@@ -501,31 +518,30 @@ impl Demonstrator {
                     start: pose7(start),
                     target: pose7(target),
                 });
-                true
+                Ok(true)
             }
             Step::Finish => {
-                if let Err(e) = self.write_report() {
-                    tracing::error!("report not written: {e}");
+                let written = self.write_report(ctx);
+                if let Err(e) = &written {
                     self.note = format!("report not written: {e}");
                 }
+                // The session ends whatever happened to the report (the error is this step's).
                 self.done = true;
-                Self::publish(ctx, ch::SESSION_END, &cdsp::SimClock::new(now, 0));
+                Self::publish(ctx, &reg::SESSION_END, &cdsp::SimClock::new(now, 0))?;
                 ctx.request_stop();
-                true
+                written.map(|()| true)
             }
         }
     }
 }
 
 impl Node for Demonstrator {
+    type Input = DemonstratorInput;
     fn name(&self) -> &str {
-        "demonstrator"
+        reg::LabNode::Demonstrator.name()
     }
-    fn subscriptions(&self) -> Vec<String> {
-        [ch::JOINT_STATE, ch::ENDPOINT_STATE, ch::TRAIN_STATUS, ch::PLAN_STATUS, ch::DEMONSTRATION]
-            .iter()
-            .map(|s| s.to_string())
-            .collect()
+    fn config(&self) -> Option<serde_json::Value> {
+        serde_json::to_value(&self.cfg).ok()
     }
     fn timers(&self) -> Vec<(TimerId, i64)> {
         vec![(TICK, TICK_US)]
@@ -538,50 +554,44 @@ impl Node for Demonstrator {
             self.demos_received, self.note
         )
     }
-    fn on_message(&mut self, _ctx: &mut Context<'_>, channel: &str, data: &[u8]) -> Result<(), String> {
-        match channel {
-            ch::JOINT_STATE => {
-                let m = cdsp::JointState::decode(data).map_err(|e| e.to_string())?;
+    fn on_message(&mut self, _ctx: &mut Context<'_>, input: DemonstratorInput) -> Result<(), NodeError> {
+        match input {
+            DemonstratorInput::JointState(m) => {
                 if let Ok(q) = <JointVector>::try_from(m.position.as_slice()) {
                     self.q = Some(q);
                 }
                 self.clamped |= m.clamped;
             }
-            ch::ENDPOINT_STATE => {
-                let m = cdsp::EndpointState::decode(data).map_err(|e| e.to_string())?;
+            DemonstratorInput::EndpointState(m) => {
                 self.pose = Pose::from_slices(&m.position, &m.orientation).ok();
             }
-            ch::TRAIN_STATUS => {
-                self.train_status = Some(cdsp::TrainStatus::decode(data).map_err(|e| e.to_string())?)
-            }
-            ch::PLAN_STATUS => {
-                let s = cdsp::PlanStatus::decode(data).map_err(|e| e.to_string())?;
+            DemonstratorInput::TrainStatus(s) => self.train_status = Some(s),
+            DemonstratorInput::PlanStatus(s) => {
                 if s.state != cdsp::PlanStatus::RUNNING {
                     self.plan_status = Some(s);
                 }
             }
-            ch::DEMONSTRATION => {
-                let d = cdsp::Demonstration::decode(data).map_err(|e| e.to_string())?;
+            DemonstratorInput::Demonstration(d) => {
                 if let Some(i) = self.tasks.iter().position(|t| t.name == d.task) {
                     self.reports[i].demos += 1;
                 }
                 self.demos_received += 1;
             }
-            other => return Err(format!("unexpected channel {other}")),
         }
         Ok(())
     }
-    fn on_timer(&mut self, ctx: &mut Context<'_>, _id: TimerId) {
+    fn on_timer(&mut self, ctx: &mut Context<'_>, _id: TimerId) -> Result<(), NodeError> {
         if self.done {
-            return;
+            return Ok(());
         }
         if !self.planned {
             self.planned = true;
             self.plan_session(ctx);
         }
-        if self.run_step(ctx) {
+        if self.run_step(ctx)? {
             self.steps.pop_front();
         }
+        Ok(())
     }
 }
 

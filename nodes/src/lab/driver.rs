@@ -18,11 +18,11 @@
 //! assert!(out.iter().any(|o| o.channel == "JOINT_STATE"));
 //! ```
 
-use super::channels as ch;
+use super::registry as reg;
 use super::{quat, vec3};
 use crate::runtime::{Context, Node, TimerId};
+use crate::NodeError;
 use lcmtypes::cdsp;
-use lcmtypes::LcmMessage;
 use nalgebra::Vector3;
 use robot::{
     Arm, ArmModel, AttemptBudget, Baxter, Emulator, EmulatorConfig, IkOptions, IkTarget, JointMode,
@@ -32,8 +32,9 @@ use robot::{
 /// Baxter's neutral pose (s0, s1, e0, e1, w0, w1, w2).
 pub const NEUTRAL: JointVector = [0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0];
 
-/// Driver settings.
-#[derive(Debug, Clone)]
+/// Driver settings (its table in the session spec, and what it publishes as its configuration).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct DriverConfig {
     /// Which arm this driver runs.
     pub arm: Arm,
@@ -42,11 +43,31 @@ pub struct DriverConfig {
     /// State publication period (µs); 10 ms = Baxter's 100 Hz.
     pub state_period_us: i64,
     /// Emulator settings (its seed makes measurement noise reproducible).
+    #[serde(with = "EmulatorSettings")]
     pub emulator: EmulatorConfig,
     /// Pose commands are clamped into this box of `base` (m): min, max.
     pub workspace: ([f64; 3], [f64; 3]),
     /// A pose command farther than this from the current pose (m, rad) uses global IK.
     pub jump: (f64, f64),
+}
+
+/// [`EmulatorConfig`] (of the `robot` crate, which has no serde) as the spec and the
+/// configuration message spell it: every field, by its name.
+#[derive(serde::Serialize, serde::Deserialize)]
+#[serde(remote = "EmulatorConfig", deny_unknown_fields)]
+struct EmulatorSettings {
+    tick_hz: f64,
+    speed_ratio: f64,
+    settle_time_constant_s: f64,
+    raw_time_constant_s: f64,
+    accel_limit: JointVector,
+    command_timeout_s: f64,
+    position_noise_std: f64,
+    velocity_noise_std: f64,
+    seed: u64,
+    teach_gain: f64,
+    teach_damping: f64,
+    teach_rate_hz: f64,
 }
 
 impl Default for DriverConfig {
@@ -89,6 +110,22 @@ pub struct BaxterDriver {
 
 const STATE_TIMER: TimerId = 0;
 
+crate::node_input! {
+    /// What the driver receives.
+    pub enum DriverInput {
+        /// Joint-space commands.
+        JointCommand(cdsp::JointCommand) = reg::JOINT_COMMAND,
+        /// Pose set-points.
+        PoseCommand(cdsp::PoseCommand) = reg::POSE_COMMAND,
+        /// Teaching mode.
+        TeachGuide(cdsp::TeachGuide) = reg::TEACH_GUIDE,
+        /// A push (joint displacements).
+        Perturb(cdsp::JointCommand) = reg::PERTURB,
+        /// The end of a lockstep session.
+        SessionEnd(cdsp::SimClock) = reg::SESSION_END,
+    }
+}
+
 impl BaxterDriver {
     /// A driver with its arm at `cfg.initial`.
     pub fn new(cfg: DriverConfig) -> Result<Self, robot::RobotError> {
@@ -128,11 +165,16 @@ impl BaxterDriver {
         self.cfg.arm.name()
     }
 
-    fn check_arm(&self, arm: &str) -> Result<(), String> {
+    fn check_arm(&self, arm: &str) -> Result<(), NodeError> {
         if arm == self.arm_name() {
             Ok(())
         } else {
-            Err(format!("command for arm {arm:?}, but this driver runs the {} arm", self.arm_name()))
+            Err(NodeError::WrongArm {
+                input: "command",
+                got: arm.into(),
+                node: "driver",
+                ours: self.arm_name(),
+            })
         }
     }
 
@@ -140,7 +182,7 @@ impl BaxterDriver {
         self.emu.state().position
     }
 
-    fn publish_state(&mut self, ctx: &mut Context<'_>) {
+    fn publish_state(&mut self, ctx: &mut Context<'_>) -> Result<(), NodeError> {
         let s = self.emu.state();
         let now = ctx.now();
         let mode = match s.control {
@@ -161,7 +203,7 @@ impl BaxterDriver {
             velocity: s.velocity.to_vec(),
             effort: s.effort.to_vec(),
         };
-        ctx.publish_raw(ch::JOINT_STATE, js.encode().expect("joint state encodes"));
+        ctx.publish(&reg::JOINT_STATE, &js)?;
         let pose = self
             .model
             .fk(&s.position)
@@ -184,11 +226,12 @@ impl BaxterDriver {
             linear_velocity: lin,
             angular_velocity: ang,
         };
-        ctx.publish_raw(ch::ENDPOINT_STATE, es.encode().expect("endpoint state encodes"));
+        ctx.publish(&reg::ENDPOINT_STATE, &es)?;
         self.last_pose = Some((now, pose));
+        Ok(())
     }
 
-    fn on_pose_command(&mut self, m: cdsp::PoseCommand) -> Result<(), String> {
+    fn on_pose_command(&mut self, m: cdsp::PoseCommand) -> Result<(), NodeError> {
         self.check_arm(&m.arm)?;
         self.counters.pose_commands += 1;
         let mut p = vec3("pose command position", &m.position)?;
@@ -201,7 +244,7 @@ impl BaxterDriver {
         }
         let target = Pose { position: p, orientation: q };
         let current_q = self.measured_q();
-        let current = self.model.fk(&current_q).map_err(|e| e.to_string())?;
+        let current = self.model.fk(&current_q)?;
         let (dp, da) = current.distance(&target);
         // Global IK (restarts, keeping the solution closest to the current angles) only when the
         // set-point jumps; otherwise tracking from the previous solution, and global only if
@@ -222,10 +265,7 @@ impl BaxterDriver {
         match ik {
             Ok(sol) => {
                 self.ik_seed = Some(sol.q);
-                let r = self
-                    .emu
-                    .command(&robot::JointCommand::raw_position_all(&sol.q))
-                    .map_err(|e| e.to_string())?;
+                let r = self.emu.command(&robot::JointCommand::raw_position_all(&sol.q))?;
                 if r.clamped {
                     self.counters.clamped_commands += 1;
                     self.clamped_since_state = true;
@@ -239,29 +279,27 @@ impl BaxterDriver {
             {
                 self.counters.ik_approximate += 1;
                 self.ik_seed = Some(best_q);
-                self.emu
-                    .command(&robot::JointCommand::raw_position_all(&best_q))
-                    .map_err(|e| e.to_string())?;
+                self.emu.command(&robot::JointCommand::raw_position_all(&best_q))?;
                 Ok(())
             }
             Err(e) => {
                 self.counters.ik_failures += 1;
                 self.ik_seed = None;
-                Err(format!("pose command unreachable, holding: {e}"))
+                Err(NodeError::Unreachable(e))
             }
         }
     }
 
-    fn on_joint_command(&mut self, m: cdsp::JointCommand) -> Result<(), String> {
+    fn on_joint_command(&mut self, m: cdsp::JointCommand) -> Result<(), NodeError> {
         self.check_arm(&m.arm)?;
         self.counters.joint_commands += 1;
         self.ik_seed = None;
-        let mode = JointMode::from_code(m.mode).map_err(|e| e.to_string())?;
+        let mode = JointMode::from_code(m.mode)?;
         if mode == JointMode::Position && m.speed_ratio > 0.0 {
-            self.emu.set_speed_ratio(m.speed_ratio).map_err(|e| e.to_string())?;
+            self.emu.set_speed_ratio(m.speed_ratio)?;
         }
         let cmd = robot::JointCommand { mode, names: m.names, values: m.command };
-        let r = self.emu.command(&cmd).map_err(|e| e.to_string())?;
+        let r = self.emu.command(&cmd)?;
         if r.clamped {
             self.counters.clamped_commands += 1;
             self.clamped_since_state = true;
@@ -269,34 +307,30 @@ impl BaxterDriver {
         Ok(())
     }
 
-    fn on_teach_guide(&mut self, m: cdsp::TeachGuide) -> Result<(), String> {
+    fn on_teach_guide(&mut self, m: cdsp::TeachGuide) -> Result<(), NodeError> {
         self.check_arm(&m.arm)?;
         if !m.active {
-            self.emu.set_teaching_target(None).map_err(|e| e.to_string())?;
+            self.emu.set_teaching_target(None)?;
             self.emu.set_teaching(false);
             return Ok(());
         }
         let p = vec3("teach guide position", &m.position)?;
         let q = quat("teach guide orientation", &m.orientation)?;
         self.emu.set_teaching(true);
-        self.emu
-            .set_teaching_target(Some(TeachTarget::pose(&Pose { position: p, orientation: q })))
-            .map_err(|e| e.to_string())
+        Ok(self.emu.set_teaching_target(Some(TeachTarget::pose(&Pose { position: p, orientation: q })))?)
     }
 }
 
 impl Node for BaxterDriver {
+    type Input = DriverInput;
     fn name(&self) -> &str {
-        "baxter_driver"
-    }
-    fn subscriptions(&self) -> Vec<String> {
-        [ch::JOINT_COMMAND, ch::POSE_COMMAND, ch::TEACH_GUIDE, ch::PERTURB, ch::SESSION_END]
-            .iter()
-            .map(|s| s.to_string())
-            .collect()
+        reg::LabNode::BaxterDriver.name()
     }
     fn timers(&self) -> Vec<(TimerId, i64)> {
         vec![(STATE_TIMER, self.cfg.state_period_us)]
+    }
+    fn config(&self) -> Option<serde_json::Value> {
+        serde_json::to_value(&self.cfg).ok()
     }
     fn status(&self) -> String {
         let c = self.counters;
@@ -312,41 +346,35 @@ impl Node for BaxterDriver {
             self.emu.state().limit_hits
         )
     }
-    fn on_message(&mut self, ctx: &mut Context<'_>, channel: &str, data: &[u8]) -> Result<(), String> {
-        match channel {
-            ch::POSE_COMMAND => {
-                self.on_pose_command(cdsp::PoseCommand::decode(data).map_err(|e| e.to_string())?)
-            }
-            ch::JOINT_COMMAND => {
-                self.on_joint_command(cdsp::JointCommand::decode(data).map_err(|e| e.to_string())?)
-            }
-            ch::TEACH_GUIDE => {
-                self.on_teach_guide(cdsp::TeachGuide::decode(data).map_err(|e| e.to_string())?)
-            }
-            ch::PERTURB => {
-                let m = cdsp::JointCommand::decode(data).map_err(|e| e.to_string())?;
+    fn on_message(&mut self, ctx: &mut Context<'_>, input: DriverInput) -> Result<(), NodeError> {
+        match input {
+            DriverInput::PoseCommand(m) => self.on_pose_command(m),
+            DriverInput::JointCommand(m) => self.on_joint_command(m),
+            DriverInput::TeachGuide(m) => self.on_teach_guide(m),
+            DriverInput::Perturb(m) => {
                 self.check_arm(&m.arm)?;
-                self.emu.displace(&m.command).map_err(|e| e.to_string())
+                Ok(self.emu.displace(&m.command)?)
             }
-            ch::SESSION_END => {
+            DriverInput::SessionEnd(_) => {
                 ctx.request_stop();
                 Ok(())
             }
-            other => Err(format!("unexpected channel {other}")),
         }
     }
-    fn on_timer(&mut self, ctx: &mut Context<'_>, _id: TimerId) {
+    fn on_timer(&mut self, ctx: &mut Context<'_>, _id: TimerId) -> Result<(), NodeError> {
         let now = ctx.now();
+        let mut stepped = Ok(());
         if let Some(prev) = self.last_step {
             let dt = (now - prev) as f64 * 1e-6;
             if dt > 0.0 {
-                if let Err(e) = self.emu.step(dt) {
-                    tracing::error!("emulator step failed: {e}");
-                }
+                stepped = self.emu.step(dt);
             }
         }
         self.last_step = Some(now);
-        self.publish_state(ctx);
+        // The state goes out even when the step failed (it says where the arm is); the failure is
+        // the timer's error.
+        self.publish_state(ctx)?;
+        Ok(stepped?)
     }
 }
 
@@ -354,6 +382,7 @@ impl Node for BaxterDriver {
 mod tests {
     use super::*;
     use crate::runtime::NodeHost;
+    use lcmtypes::LcmMessage;
 
     fn pose_cmd(p: &Pose) -> Vec<u8> {
         cdsp::PoseCommand {
@@ -371,8 +400,10 @@ mod tests {
     }
 
     fn last_endpoint(out: &[crate::runtime::Outgoing]) -> cdsp::EndpointState {
-        cdsp::EndpointState::decode(&out.iter().rev().find(|o| o.channel == ch::ENDPOINT_STATE).unwrap().data)
-            .unwrap()
+        cdsp::EndpointState::decode(
+            &out.iter().rev().find(|o| o.channel == reg::ENDPOINT_STATE.name()).unwrap().data,
+        )
+        .unwrap()
     }
 
     #[test]
@@ -387,7 +418,7 @@ mod tests {
         let mut out = Vec::new();
         for k in 0..300 {
             let t = k * 10_000;
-            out = h.deliver(t, ch::POSE_COMMAND, &pose_cmd(&target));
+            out = h.deliver(t, reg::POSE_COMMAND.name(), &pose_cmd(&target));
             out.extend(h.advance_to(t));
         }
         let es = last_endpoint(&out);
@@ -397,20 +428,28 @@ mod tests {
     }
 
     #[test]
+    fn the_published_configuration_rebuilds_the_driver() {
+        let cfg = DriverConfig { state_period_us: 20_000, ..DriverConfig::default() };
+        let d = BaxterDriver::new(cfg.clone()).unwrap();
+        let back: DriverConfig = serde_json::from_value(d.config().unwrap()).unwrap();
+        assert_eq!(back, cfg);
+    }
+
+    #[test]
     fn bad_commands_are_rejected_and_the_driver_keeps_running() {
         let mut h = NodeHost::new(BaxterDriver::new(DriverConfig::default()).unwrap(), 1);
         h.advance_to(0);
         let mut bad =
             cdsp::PoseCommand { arm: "left".into(), orientation: [1.0, 0.0, 0.0, 0.0], ..Default::default() };
         bad.position = [f64::NAN, 0.0, 0.0];
-        h.deliver(1, ch::POSE_COMMAND, &bad.encode().unwrap());
+        h.deliver(1, reg::POSE_COMMAND.name(), &bad.encode().unwrap());
         bad.position = [0.7, 0.5, 0.0];
         bad.orientation = [2.0, 0.0, 0.0, 0.0];
-        h.deliver(2, ch::POSE_COMMAND, &bad.encode().unwrap());
+        h.deliver(2, reg::POSE_COMMAND.name(), &bad.encode().unwrap());
         bad.orientation = [1.0, 0.0, 0.0, 0.0];
         bad.arm = "right".into();
-        h.deliver(3, ch::POSE_COMMAND, &bad.encode().unwrap());
-        h.deliver(4, ch::JOINT_COMMAND, b"garbage");
+        h.deliver(3, reg::POSE_COMMAND.name(), &bad.encode().unwrap());
+        h.deliver(4, reg::JOINT_COMMAND.name(), b"garbage");
         let jc = cdsp::JointCommand {
             arm: "left".into(),
             mode: 1,
@@ -419,15 +458,15 @@ mod tests {
             command: vec![0.0],
             ..Default::default()
         };
-        h.deliver(5, ch::JOINT_COMMAND, &jc.encode().unwrap());
+        h.deliver(5, reg::JOINT_COMMAND.name(), &jc.encode().unwrap());
         // Unreachable: 3 m away (clamped into the workspace box, still out of reach).
         bad.arm = "left".into();
         bad.position = [5.0, 5.0, 5.0];
-        h.deliver(6, ch::POSE_COMMAND, &bad.encode().unwrap());
-        assert_eq!(h.stats().errors, 6, "{:?}", h.last_error());
+        h.deliver(6, reg::POSE_COMMAND.name(), &bad.encode().unwrap());
+        assert_eq!((h.stats().errors, h.stats().undecodable), (5, 1), "{:?}", h.last_error());
         assert!(h.node().counters().workspace_clamps >= 1);
         let out = h.advance_to(20_000);
-        assert!(out.iter().any(|o| o.channel == ch::JOINT_STATE), "still publishing");
+        assert!(out.iter().any(|o| o.channel == reg::JOINT_STATE.name()), "still publishing");
     }
 
     #[test]
@@ -449,11 +488,13 @@ mod tests {
         };
         let mut out = Vec::new();
         for k in 0..300 {
-            out = h.deliver(k * 10_000, ch::TEACH_GUIDE, &guide.encode().unwrap());
+            out = h.deliver(k * 10_000, reg::TEACH_GUIDE.name(), &guide.encode().unwrap());
             out.extend(h.advance_to(k * 10_000));
         }
-        let js = cdsp::JointState::decode(&out.iter().find(|o| o.channel == ch::JOINT_STATE).unwrap().data)
-            .unwrap();
+        let js = cdsp::JointState::decode(
+            &out.iter().find(|o| o.channel == reg::JOINT_STATE.name()).unwrap().data,
+        )
+        .unwrap();
         assert_eq!(js.mode, cdsp::JointState::TEACH);
         let err = (Vector3::from(last_endpoint(&out).position) - goal.position).norm();
         assert!(err < 0.005, "teaching error {err}");

@@ -9,19 +9,21 @@
 //! is, and a new goal mid-motion is followed smoothly. `PLAN_STATUS` reports RUNNING (2 Hz),
 //! CONVERGED with the final errors, or FAILED and why (no model for the task, bad goal, timeout).
 
-use super::channels as ch;
+use super::registry as reg;
 use super::{quat, vec3};
 use crate::runtime::{Context, Node};
+use crate::NodeError;
 use lcmtypes::cdsp;
-use lcmtypes::LcmMessage;
 use learner::pose::PoseModel;
 use learner::position::VelocityField;
 use learner::quat::{self as lq, Quat};
 use nalgebra::Vector3;
 use std::collections::BTreeMap;
 
-/// Generator settings.
-#[derive(Debug, Clone)]
+/// Generator settings (its table in the session spec, and what it publishes as its
+/// configuration).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct GeneratorConfig {
     /// Arm this generator commands.
     pub arm: String,
@@ -76,7 +78,27 @@ pub struct PoseGenerator {
     last: String,
 }
 
-fn status_msg(p: &Plan, arm: &str, now: i64, state: i32, pe: f64, oe: f64, message: String) -> Vec<u8> {
+crate::node_input! {
+    /// What the generator receives.
+    pub enum GeneratorInput {
+        /// A trained model.
+        PoseModel(cdsp::PoseModel) = reg::POSE_MODEL,
+        /// Start a plan.
+        PlanRequest(cdsp::PlanRequest) = reg::PLAN_REQUEST,
+        /// The measured gripper pose: one command per state.
+        EndpointState(cdsp::EndpointState) = reg::ENDPOINT_STATE,
+    }
+}
+
+fn status_msg(
+    p: &Plan,
+    arm: &str,
+    now: i64,
+    state: i32,
+    pe: f64,
+    oe: f64,
+    message: String,
+) -> cdsp::PlanStatus {
     cdsp::PlanStatus {
         utime: now,
         plan_id: p.id,
@@ -87,8 +109,6 @@ fn status_msg(p: &Plan, arm: &str, now: i64, state: i32, pe: f64, oe: f64, messa
         orientation_error: oe,
         message,
     }
-    .encode()
-    .expect("plan status encodes")
 }
 
 impl PoseGenerator {
@@ -102,35 +122,41 @@ impl PoseGenerator {
         self.models.insert(task.to_owned(), m);
     }
 
-    fn fail_request(&self, ctx: &mut Context<'_>, r: &cdsp::PlanRequest, why: String) -> Result<(), String> {
+    /// Answers a plan request it cannot run with FAILED and why; the why is the handler's error.
+    fn fail_request(
+        &self,
+        ctx: &mut Context<'_>,
+        r: &cdsp::PlanRequest,
+        why: NodeError,
+    ) -> Result<(), NodeError> {
         let p = cdsp::PlanStatus {
             utime: ctx.now(),
             plan_id: r.plan_id,
             task: r.task.clone(),
             arm: r.arm.clone(),
             state: cdsp::PlanStatus::FAILED,
-            message: why.clone(),
+            message: why.to_string(),
             ..Default::default()
         };
-        ctx.publish_raw(ch::PLAN_STATUS, p.encode().map_err(|e| e.to_string())?);
+        ctx.publish(&reg::PLAN_STATUS, &p)?;
         Err(why)
     }
 
-    fn on_plan_request(&mut self, ctx: &mut Context<'_>, r: cdsp::PlanRequest) -> Result<(), String> {
+    fn on_plan_request(&mut self, ctx: &mut Context<'_>, r: cdsp::PlanRequest) -> Result<(), NodeError> {
         if r.arm != self.cfg.arm {
-            return self.fail_request(
-                ctx,
-                &r,
-                format!("plan for arm {:?}, this generator drives the {} arm", r.arm, self.cfg.arm),
+            let why = NodeError::rejected(
+                format!("plan for arm {:?}", r.arm),
+                format!("this generator drives the {} arm", self.cfg.arm),
             );
+            return self.fail_request(ctx, &r, why);
         }
         if !self.models.contains_key(&r.task) {
             let known: Vec<&String> = self.models.keys().collect();
-            return self.fail_request(
-                ctx,
-                &r,
+            let why = NodeError::rejected(
+                format!("plan {}", r.plan_id),
                 format!("no model for task {:?} (models: {known:?}); train it first", r.task),
             );
+            return self.fail_request(ctx, &r, why);
         }
         let goal = vec3("goal position", &r.goal_position)
             .and_then(|p| quat("goal orientation", &r.goal_orientation).map(|q| (p, q)));
@@ -165,12 +191,15 @@ impl PoseGenerator {
         Ok(())
     }
 
-    fn on_endpoint(&mut self, ctx: &mut Context<'_>, es: cdsp::EndpointState) -> Result<(), String> {
+    fn on_endpoint(&mut self, ctx: &mut Context<'_>, es: cdsp::EndpointState) -> Result<(), NodeError> {
         if es.arm != self.cfg.arm {
             return Ok(());
         }
         let Some(plan) = self.plan.as_mut() else { return Ok(()) };
-        let model = self.models.get(&plan.task).ok_or("plan's model disappeared")?;
+        let model = self
+            .models
+            .get(&plan.task)
+            .ok_or_else(|| NodeError::rejected(format!("plan {}", plan.id), "its model disappeared"))?;
         let now = ctx.now();
         let mut x = vec3("measured position", &es.position)?;
         let mut q = Quat::from_nalgebra(&quat("measured orientation", &es.orientation)?);
@@ -196,19 +225,11 @@ impl PoseGenerator {
         }
         if plan.settled >= self.cfg.settle_count {
             let p = self.plan.take().expect("plan");
-            ctx.publish_raw(
-                ch::PLAN_STATUS,
-                status_msg(
-                    &p,
-                    &arm,
-                    now,
-                    cdsp::PlanStatus::CONVERGED,
-                    pe,
-                    oe,
-                    format!("converged in {:.2} s", (now - t0) as f64 * 1e-6),
-                ),
+            let msg = format!("converged in {:.2} s", (now - t0) as f64 * 1e-6);
+            return ctx.publish(
+                &reg::PLAN_STATUS,
+                &status_msg(&p, &arm, now, cdsp::PlanStatus::CONVERGED, pe, oe, msg),
             );
-            return Ok(());
         }
         if (now - t0) as f64 * 1e-6 > self.cfg.timeout_s {
             let p = self.plan.take().expect("plan");
@@ -218,11 +239,10 @@ impl PoseGenerator {
                 pe * 1e3,
                 oe.to_degrees()
             );
-            ctx.publish_raw(
-                ch::PLAN_STATUS,
-                status_msg(&p, &arm, now, cdsp::PlanStatus::FAILED, pe, oe, msg),
+            return ctx.publish(
+                &reg::PLAN_STATUS,
+                &status_msg(&p, &arm, now, cdsp::PlanStatus::FAILED, pe, oe, msg),
             );
-            return Ok(());
         }
         // Position: the model lives in the demonstrations' frame; translate the goal (step 10).
         let shift = Vector3::new(model.position.goal[0], model.position.goal[1], model.position.goal[2])
@@ -268,26 +288,27 @@ impl PoseGenerator {
             linear_velocity: [v.x, v.y, v.z],
             angular_velocity: [plan.omega.x, plan.omega.y, plan.omega.z],
         };
-        ctx.publish_raw(ch::POSE_COMMAND, cmd.encode().map_err(|e| e.to_string())?);
+        ctx.publish(&reg::POSE_COMMAND, &cmd)?;
         self.commands += 1;
         if now - plan.last_status >= 500_000 {
             plan.last_status = now;
             let p = self.plan.as_ref().expect("plan");
-            ctx.publish_raw(
-                ch::PLAN_STATUS,
-                status_msg(p, &arm, now, cdsp::PlanStatus::RUNNING, pe, oe, String::new()),
-            );
+            ctx.publish(
+                &reg::PLAN_STATUS,
+                &status_msg(p, &arm, now, cdsp::PlanStatus::RUNNING, pe, oe, String::new()),
+            )?;
         }
         Ok(())
     }
 }
 
 impl Node for PoseGenerator {
+    type Input = GeneratorInput;
     fn name(&self) -> &str {
-        "pose_generator"
+        reg::LabNode::PoseGenerator.name()
     }
-    fn subscriptions(&self) -> Vec<String> {
-        vec![ch::POSE_MODEL.into(), ch::PLAN_REQUEST.into(), ch::ENDPOINT_STATE.into()]
+    fn config(&self) -> Option<serde_json::Value> {
+        serde_json::to_value(&self.cfg).ok()
     }
     fn status(&self) -> String {
         let plan = self.plan.as_ref().map_or("idle".to_string(), |p| format!("plan {} ({})", p.id, p.task));
@@ -298,18 +319,12 @@ impl Node for PoseGenerator {
             self.last
         )
     }
-    fn on_message(&mut self, ctx: &mut Context<'_>, channel: &str, data: &[u8]) -> Result<(), String> {
-        match channel {
-            ch::ENDPOINT_STATE => {
-                self.on_endpoint(ctx, cdsp::EndpointState::decode(data).map_err(|e| e.to_string())?)
-            }
-            ch::PLAN_REQUEST => {
-                self.on_plan_request(ctx, cdsp::PlanRequest::decode(data).map_err(|e| e.to_string())?)
-            }
-            ch::POSE_MODEL => {
-                let m = cdsp::PoseModel::decode(data).map_err(|e| e.to_string())?;
-                let model = PoseModel::from_json(&format!("POSE_MODEL for {}", m.task), &m.model_json)
-                    .map_err(|e| e.to_string())?;
+    fn on_message(&mut self, ctx: &mut Context<'_>, input: GeneratorInput) -> Result<(), NodeError> {
+        match input {
+            GeneratorInput::EndpointState(es) => self.on_endpoint(ctx, es),
+            GeneratorInput::PlanRequest(r) => self.on_plan_request(ctx, r),
+            GeneratorInput::PoseModel(m) => {
+                let model = PoseModel::from_json(&format!("POSE_MODEL for {}", m.task), &m.model_json)?;
                 self.last = format!(
                     "model for {} ({})",
                     m.task,
@@ -318,7 +333,6 @@ impl Node for PoseGenerator {
                 self.models.insert(m.task, model);
                 Ok(())
             }
-            other => Err(format!("unexpected channel {other}")),
         }
     }
 }

@@ -7,36 +7,19 @@
 //! every tick, so it never falls behind and never drops; and it stamps each event with the
 //! simulated time it was delivered at, so two runs of a session give identical logs, timestamps
 //! included.
+//!
+//! Its channels are the registry's recorded ones ([`registry::recorded_channels`]). It is the
+//! one node that writes a file itself: its output is the log, appended event by event, which the
+//! executor's one-shot [`persist`](crate::runtime::Context::persist) is not made for.
 
-use super::channels as ch;
+use super::registry::{self, LabNode};
 use crate::lcm::eventlog::{EventLog, LogEvent};
-use crate::runtime::{heartbeat_channel, Context, Node};
+use crate::runtime::{Context, Node, Raw};
+use crate::NodeError;
 
-/// Every channel of the lab (heartbeats of the five nodes included).
+/// Every channel the recorder writes (the registry's recorded channels).
 pub fn all_channels() -> Vec<String> {
-    let mut v: Vec<String> = [
-        ch::JOINT_STATE,
-        ch::ENDPOINT_STATE,
-        ch::JOINT_COMMAND,
-        ch::POSE_COMMAND,
-        ch::TEACH_GUIDE,
-        ch::PERTURB,
-        ch::DEMO_CONTROL,
-        ch::DEMONSTRATION,
-        ch::TRAIN_REQUEST,
-        ch::TRAIN_STATUS,
-        ch::POSE_MODEL,
-        ch::PLAN_REQUEST,
-        ch::PLAN_STATUS,
-        ch::SESSION_END,
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    for n in ["baxter_driver", "demo_logger", "trainer", "pose_generator", "demonstrator"] {
-        v.push(heartbeat_channel(n));
-    }
-    v
+    registry::subscriptions_of(LabNode::SessionRecorder)
 }
 
 /// The recorder. See the module docs.
@@ -53,8 +36,12 @@ impl Recorder {
 }
 
 impl Node for Recorder {
+    type Input = Raw;
     fn name(&self) -> &str {
-        "session_recorder"
+        LabNode::SessionRecorder.name()
+    }
+    fn config(&self) -> Option<serde_json::Value> {
+        Some(serde_json::json!({ "out": self.log.path() }))
     }
     fn subscriptions(&self) -> Vec<String> {
         all_channels()
@@ -62,15 +49,8 @@ impl Node for Recorder {
     fn status(&self) -> String {
         format!("{} events written to {}", self.written, self.log.path())
     }
-    fn on_message(&mut self, ctx: &mut Context<'_>, channel: &str, data: &[u8]) -> Result<(), String> {
-        self.log
-            .write(&LogEvent {
-                eventnum: 0,
-                timestamp: ctx.now(),
-                channel: channel.to_owned(),
-                data: data.to_vec(),
-            })
-            .map_err(|e| e.to_string())?;
+    fn on_message(&mut self, ctx: &mut Context<'_>, m: Raw) -> Result<(), NodeError> {
+        self.log.write(&LogEvent { eventnum: 0, timestamp: ctx.now(), channel: m.channel, data: m.data })?;
         self.written += 1;
         Ok(())
     }

@@ -3,16 +3,17 @@
 //! Collects `DEMONSTRATION`s per task (and reloads persisted ones from the dataset directory at
 //! start). On a `TRAIN_REQUEST` it answers `TRAIN_STATUS` TRAINING at once, trains on its next
 //! tick (position and orientation CDSP models, Algorithm 1 steps 3–8, via `learner::pose`; the
-//! position model with the metric search, `Refine::Trajectory`), then
-//! persists the model atomically (`<models>/<task>.json`) and publishes `POSE_MODEL` and
-//! `TRAIN_STATUS` DONE with the model's content hash. A model whose certificate fails is never
-//! published: the status is FAILED with the reason. Too few demonstrations, an unknown task or a
-//! bad request give FAILED with a message; the node keeps running.
+//! position model with the metric search, `Refine::Trajectory`), then persists the model through
+//! the executor (`<models>/<task>.json`, [`crate::runtime::persist`]) and, once it is on disk,
+//! publishes `POSE_MODEL` and `TRAIN_STATUS` DONE with the model's content hash. A model whose
+//! certificate fails, or whose file cannot be written, is never published: the status is FAILED
+//! with the reason. Too few demonstrations, an unknown task or a bad request give FAILED with a
+//! message; the node keeps running.
 
-use super::channels as ch;
+use super::registry as reg;
 use crate::runtime::{Context, Node, TimerId};
+use crate::NodeError;
 use lcmtypes::cdsp;
-use lcmtypes::LcmMessage;
 use learner::pose::{PoseDemo, PoseModel, PoseOptions};
 use learner::quat::Quat;
 use std::collections::BTreeMap;
@@ -21,10 +22,40 @@ use std::path::PathBuf;
 /// Fewer demonstrations than this cannot be trained on.
 pub const MIN_DEMOS: usize = 2;
 
+crate::node_input! {
+    /// What the trainer receives.
+    pub enum TrainerInput {
+        /// A finished demonstration.
+        Demonstration(cdsp::Demonstration) = reg::DEMONSTRATION,
+        /// Train a task.
+        TrainRequest(cdsp::TrainRequest) = reg::TRAIN_REQUEST,
+    }
+}
+
+/// Trainer settings (its table in the session spec, and what it publishes as its configuration).
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainerConfig {
+    /// Where models are persisted (DIR/<task>.json); none: publish only.
+    pub models: Option<PathBuf>,
+    /// Load the demonstrations already persisted in this dataset directory at start …
+    pub dataset: Option<PathBuf>,
+    /// … for these tasks.
+    pub tasks: Vec<String>,
+}
+
+impl Default for TrainerConfig {
+    /// The lab's: models into `models` (of the session's output directory), no dataset.
+    fn default() -> Self {
+        Self { models: Some("models".into()), dataset: None, tasks: Vec::new() }
+    }
+}
+
 /// The trainer. See the module docs.
 pub struct Trainer {
     demos: BTreeMap<String, BTreeMap<i64, cdsp::Demonstration>>,
     queue: Vec<cdsp::TrainRequest>,
+    cfg: TrainerConfig,
     models_dir: Option<PathBuf>,
     trained: u64,
     failed: u64,
@@ -32,11 +63,25 @@ pub struct Trainer {
 }
 
 impl Trainer {
+    /// A trainer as `cfg` says, with the demonstrations of `cfg.tasks` already in `cfg.dataset`.
+    pub fn from_config(cfg: TrainerConfig) -> Result<Self, NodeError> {
+        let mut demos = Vec::new();
+        if let Some(d) = &cfg.dataset {
+            for t in &cfg.tasks {
+                demos.extend(super::demo_logger::load_all(d, t)?);
+            }
+        }
+        let mut t = Self::new(cfg.models.clone(), demos);
+        t.cfg = cfg;
+        Ok(t)
+    }
+
     /// A trainer persisting models into `models_dir` (None: publish only), starting with `demos`.
     pub fn new(models_dir: Option<PathBuf>, demos: Vec<cdsp::Demonstration>) -> Self {
         let mut t = Self {
             demos: BTreeMap::new(),
             queue: Vec::new(),
+            cfg: TrainerConfig { models: models_dir.clone(), dataset: None, tasks: Vec::new() },
             models_dir,
             trained: 0,
             failed: 0,
@@ -55,7 +100,7 @@ impl Trainer {
         progress: f64,
         message: String,
         hash: String,
-    ) -> Vec<u8> {
+    ) -> cdsp::TrainStatus {
         cdsp::TrainStatus {
             utime: now,
             request_id: req.request_id,
@@ -65,26 +110,26 @@ impl Trainer {
             message,
             model_hash: hash,
         }
-        .encode()
-        .expect("train status encodes")
     }
 
-    fn train(&self, req: &cdsp::TrainRequest) -> Result<PoseModel, String> {
+    fn train(&self, req: &cdsp::TrainRequest) -> Result<PoseModel, NodeError> {
+        let task = || format!("task {:?}", req.task);
         let all =
-            self.demos.get(&req.task).ok_or_else(|| format!("no demonstrations for task {:?}", req.task))?;
+            self.demos.get(&req.task).ok_or_else(|| NodeError::rejected(task(), "no demonstrations"))?;
         let chosen: Vec<&cdsp::Demonstration> = if req.demo_ids.is_empty() {
             all.values().collect()
         } else {
             req.demo_ids
                 .iter()
-                .map(|id| all.get(id).ok_or_else(|| format!("task {:?} has no demonstration {id}", req.task)))
+                .map(|id| {
+                    all.get(id).ok_or_else(|| NodeError::rejected(task(), format!("no demonstration {id}")))
+                })
                 .collect::<Result<_, _>>()?
         };
         if chosen.len() < MIN_DEMOS {
-            return Err(format!(
-                "task {:?} has {} demonstration(s); at least {MIN_DEMOS} are needed",
-                req.task,
-                chosen.len()
+            return Err(NodeError::rejected(
+                task(),
+                format!("{} demonstration(s); at least {MIN_DEMOS} are needed", chosen.len()),
             ));
         }
         let demos: Vec<PoseDemo> = chosen
@@ -100,12 +145,15 @@ impl Trainer {
                     .collect(),
             })
             .collect();
-        let fit = learner::pose::train(&demos, &Self::options(req)).map_err(|e| e.to_string())?;
+        let fit = learner::pose::train(&demos, &Self::options(req))?;
         for w in &fit.warnings {
             tracing::warn!(task = req.task, "{w}");
         }
         if !fit.model.certified() {
-            return Err("the trained model failed its certificate; not publishing it".into());
+            return Err(NodeError::rejected(
+                format!("the trained model of {}", task()),
+                "failed its certificate; not publishing it",
+            ));
         }
         Ok(fit.model)
     }
@@ -181,11 +229,12 @@ impl Trainer {
 }
 
 impl Node for Trainer {
+    type Input = TrainerInput;
     fn name(&self) -> &str {
-        "trainer"
+        reg::LabNode::Trainer.name()
     }
-    fn subscriptions(&self) -> Vec<String> {
-        vec![ch::DEMONSTRATION.into(), ch::TRAIN_REQUEST.into()]
+    fn config(&self) -> Option<serde_json::Value> {
+        serde_json::to_value(&self.cfg).ok()
     }
     fn timers(&self) -> Vec<(TimerId, i64)> {
         vec![(0, 10_000)]
@@ -194,53 +243,35 @@ impl Node for Trainer {
         let n: Vec<String> = self.demos.iter().map(|(t, d)| format!("{t}: {} demos", d.len())).collect();
         format!("{}; trained {} failed {}; {}", n.join(", "), self.trained, self.failed, self.last)
     }
-    fn on_message(&mut self, ctx: &mut Context<'_>, channel: &str, data: &[u8]) -> Result<(), String> {
-        match channel {
-            ch::DEMONSTRATION => {
-                let d = cdsp::Demonstration::decode(data).map_err(|e| e.to_string())?;
+    fn on_message(&mut self, ctx: &mut Context<'_>, input: TrainerInput) -> Result<(), NodeError> {
+        match input {
+            TrainerInput::Demonstration(d) => {
                 if d.num_samples < 2 || d.task.is_empty() {
-                    return Err(format!("demonstration {} of {:?} is empty", d.demo_id, d.task));
+                    return Err(NodeError::rejected(
+                        format!("demonstration {} of {:?}", d.demo_id, d.task),
+                        "empty (no task, or fewer than 2 samples)",
+                    ));
                 }
                 self.demos.entry(d.task.clone()).or_default().insert(d.demo_id, d);
                 Ok(())
             }
-            ch::TRAIN_REQUEST => {
-                let r = cdsp::TrainRequest::decode(data).map_err(|e| e.to_string())?;
+            TrainerInput::TrainRequest(r) => {
                 let msg = format!("queued: training {:?}", r.task);
-                ctx.publish_raw(
-                    ch::TRAIN_STATUS,
-                    Self::status(&r, ctx.now(), cdsp::TrainStatus::TRAINING, 0.0, msg, String::new()),
-                );
+                let st = Self::status(&r, ctx.now(), cdsp::TrainStatus::TRAINING, 0.0, msg, String::new());
+                ctx.publish(&reg::TRAIN_STATUS, &st)?;
                 self.queue.push(r);
                 Ok(())
             }
-            other => Err(format!("unexpected channel {other}")),
         }
     }
-    fn on_timer(&mut self, ctx: &mut Context<'_>, _id: TimerId) {
+    fn on_timer(&mut self, ctx: &mut Context<'_>, _id: TimerId) -> Result<(), NodeError> {
         if self.queue.is_empty() {
-            return;
+            return Ok(());
         }
         let req = self.queue.remove(0);
         let now = ctx.now();
-        match self.train(&req) {
-            Ok(model) => {
-                let msg = Self::model_message(&req, &model, now);
-                let hash = msg.certificate.content_hash.clone();
-                if let Some(dir) = &self.models_dir {
-                    let saved = std::fs::create_dir_all(dir).and_then(|()| {
-                        let tmp = dir.join(format!(".{}.json.tmp", req.task));
-                        std::fs::write(&tmp, &msg.model_json)?;
-                        std::fs::rename(&tmp, dir.join(format!("{}.json", req.task)))
-                    });
-                    if let Err(e) = saved {
-                        tracing::error!("model for {} not saved: {e}", req.task);
-                    }
-                }
-                match msg.encode() {
-                    Ok(bytes) => ctx.publish_raw(ch::POSE_MODEL, bytes),
-                    Err(e) => tracing::error!("pose model does not encode: {e}"),
-                }
+        match self.train_persist_publish(ctx, &req) {
+            Ok((model, hash)) => {
                 self.trained += 1;
                 self.last = format!("{} → {}", req.task, &hash[..12.min(hash.len())]);
                 let settle = orientation_settling_s(&model);
@@ -255,21 +286,42 @@ impl Node for Trainer {
                     note += ": slow, trials may time out; more or other demonstrations may help";
                     tracing::warn!(task = req.task, "{note}");
                 }
-                ctx.publish_raw(
-                    ch::TRAIN_STATUS,
-                    Self::status(&req, now, cdsp::TrainStatus::DONE, 1.0, note, hash),
-                );
+                let st = Self::status(&req, now, cdsp::TrainStatus::DONE, 1.0, note, hash);
+                ctx.publish(&reg::TRAIN_STATUS, &st)
             }
             Err(why) => {
                 self.failed += 1;
                 self.last = format!("{}: {why}", req.task);
                 tracing::warn!("training {} failed: {why}", req.task);
-                ctx.publish_raw(
-                    ch::TRAIN_STATUS,
-                    Self::status(&req, now, cdsp::TrainStatus::FAILED, 1.0, why, String::new()),
-                );
+                let st =
+                    Self::status(&req, now, cdsp::TrainStatus::FAILED, 1.0, why.to_string(), String::new());
+                ctx.publish(&reg::TRAIN_STATUS, &st)?;
+                // A bad request is answered by the status; a model that could not be written or
+                // sent is the node's own failure, counted as its error too.
+                match why {
+                    NodeError::Persist { .. } | NodeError::Encode { .. } => Err(why),
+                    _ => Ok(()),
+                }
             }
         }
+    }
+}
+
+impl Trainer {
+    /// Trains `req`, persists the model (when the trainer has a models directory) and publishes
+    /// it; returns the model and its content hash.
+    fn train_persist_publish(
+        &self,
+        ctx: &mut Context<'_>,
+        req: &cdsp::TrainRequest,
+    ) -> Result<(PoseModel, String), NodeError> {
+        let model = self.train(req)?;
+        let msg = Self::model_message(req, &model, ctx.now());
+        if let Some(dir) = &self.models_dir {
+            ctx.persist(dir.join(format!("{}.json", req.task)), msg.model_json.clone().into_bytes())?;
+        }
+        ctx.publish(&reg::POSE_MODEL, &msg)?;
+        Ok((model, msg.certificate.content_hash))
     }
 }
 

@@ -18,6 +18,7 @@
 //! let child = logger_command("udpm://239.255.76.67:7667?ttl=0", Path::new("s.lcmlog"), &shim).spawn();
 //! ```
 
+use super::LcmError;
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -29,7 +30,7 @@ pub const QUEUE_SHIM_FILE: &str = "liblcm_queue_shim.so";
 /// else `dir/deps/...` (where `cargo test` leaves it: it builds the library there without copying
 /// it up), else, if `dir` is itself a `deps` directory (a test binary's), its parent. The error
 /// says how to build it; there is no fallback to an unpatched logger.
-pub fn find_queue_shim(dir: &Path) -> Result<PathBuf, String> {
+pub fn find_queue_shim(dir: &Path) -> Result<PathBuf, LcmError> {
     let mut candidates = vec![dir.join(QUEUE_SHIM_FILE), dir.join("deps").join(QUEUE_SHIM_FILE)];
     if dir.file_name().is_some_and(|n| n == "deps") {
         if let Some(p) = dir.parent() {
@@ -42,12 +43,9 @@ pub fn find_queue_shim(dir: &Path) -> Result<PathBuf, String> {
             return Ok(std::fs::canonicalize(c).unwrap_or_else(|_| c.clone()));
         }
     }
-    Err(format!(
-        "{QUEUE_SHIM_FILE} not found (looked for {}). lcm-logger needs it preloaded so that it does not drop \
-         messages; build it with `cargo build --release --workspace` (tools/lab does) or \
-         `cargo build --release -p lcm-queue-shim`, into the same target directory as these binaries",
-        candidates.iter().map(|c| c.display().to_string()).collect::<Vec<_>>().join(", ")
-    ))
+    Err(LcmError::QueueShimMissing {
+        looked: candidates.iter().map(|c| c.display().to_string()).collect::<Vec<_>>().join(", "),
+    })
 }
 
 /// `lcm-logger` recording `url` into `path` (overwriting it, quiet, stdout discarded), with
@@ -79,7 +77,7 @@ mod tests {
         let rel = d.path().join("release");
         let deps = rel.join("deps");
         std::fs::create_dir_all(&deps).unwrap();
-        let e = find_queue_shim(&rel).unwrap_err();
+        let e = find_queue_shim(&rel).unwrap_err().to_string();
         assert!(e.contains("cargo build --release") && e.contains(QUEUE_SHIM_FILE), "{e}");
         std::fs::write(deps.join(QUEUE_SHIM_FILE), b"").unwrap();
         assert_eq!(find_queue_shim(&rel).unwrap(), deps.join(QUEUE_SHIM_FILE).canonicalize().unwrap());

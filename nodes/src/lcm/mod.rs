@@ -83,6 +83,14 @@ pub enum LcmError {
     /// Unknown subscription id.
     #[error("no subscription with id {0}")]
     NoSuchSubscription(u64),
+    /// `liblcm_queue_shim.so` is not beside the binaries ([`logger::find_queue_shim`]).
+    #[error(
+        "{} not found (looked for {looked}). lcm-logger needs it preloaded so that it does not drop \
+         messages; build it with `cargo build --release --workspace` (tools/lab does) or \
+         `cargo build --release -p lcm-queue-shim`, into the same target directory as these binaries",
+        logger::QUEUE_SHIM_FILE
+    )]
+    QueueShimMissing { looked: String },
     /// Event-log errors (open, read, write) on a named file.
     #[error("{path}: {what}")]
     EventLog { path: String, what: String },

@@ -14,7 +14,7 @@
 //! # }
 //! ```
 
-use super::lockstep::spawn_receiver;
+use super::receive::spawn_receiver;
 use super::{Node, NodeHost, NodeStats, Outgoing};
 use crate::lcm::eventlog::{EventLog, LogEvent};
 use crate::lcm::{Lcm, LcmError};

@@ -4,7 +4,8 @@
 //! invents receive times). Events on channels the node subscribes to are delivered; every event
 //! advances the clock (so timers fire where they fired in the recorded run). In
 //! [`ReplayMode::Lockstep`] messages are buffered and delivered in canonical order at each
-//! simulated-clock tick, exactly as the lockstep executor does live.
+//! simulated-clock tick, exactly as the lockstep executor does live. Files the node asks to
+//! persist are recorded, not written ([`ReplayRun::persisted`]): a replay touches no disk.
 //!
 //! ```no_run
 //! # use nodes::runtime::{replay::{replay_log, ReplayMode}, Node};
@@ -15,6 +16,7 @@
 //! ```
 
 use super::lockstep::{Follower, SIM_CLOCK_CHANNEL};
+use super::persist::{PersistRequest, Persistence};
 use super::{Node, NodeHost, NodeStats, Outgoing};
 use crate::lcm::eventlog::{EventLog, LogEvent};
 use crate::lcm::LcmError;
@@ -35,6 +37,8 @@ pub enum ReplayMode {
 pub struct ReplayRun {
     /// Everything the node published, in order, stamped with its clock.
     pub outputs: Vec<Outgoing>,
+    /// Every file the node asked to persist, in order (none was written).
+    pub persisted: Vec<PersistRequest>,
     /// Counters.
     pub stats: NodeStats,
 }
@@ -56,11 +60,21 @@ pub fn replay_events<N: Node, I>(
 where
     I: IntoIterator<Item = Result<LogEvent, LcmError>>,
 {
-    let subs: BTreeSet<String> = node.subscriptions().into_iter().collect();
+    replay_host(NodeHost::new(node, seed), events, mode)
+}
+
+/// As [`replay_events`], with a prepared host (e.g. with the heartbeat period of the recorded
+/// run). Its persistence is replaced by a record.
+pub fn replay_host<N: Node, I>(host: NodeHost<N>, events: I, mode: ReplayMode) -> Result<ReplayRun, LcmError>
+where
+    I: IntoIterator<Item = Result<LogEvent, LcmError>>,
+{
+    let host = host.with_persistence(Persistence::Record(Vec::new()));
+    let subs: BTreeSet<String> = host.node().subscriptions().into_iter().collect();
     let mut outputs = Vec::new();
     match mode {
         ReplayMode::Live => {
-            let mut host = NodeHost::new(node, seed);
+            let mut host = host;
             for ev in events {
                 let ev = ev?;
                 // Events from before the node's clock (e.g. out-of-order logger stamps) are
@@ -75,10 +89,10 @@ where
                     break;
                 }
             }
-            Ok(ReplayRun { outputs, stats: host.stats() })
+            Ok(ReplayRun { outputs, persisted: host.persisted().to_vec(), stats: host.stats() })
         }
         ReplayMode::Lockstep => {
-            let mut f = Follower::new(NodeHost::new(node, seed));
+            let mut f = Follower::new(host);
             for ev in events {
                 let ev = ev?;
                 if ev.channel == SIM_CLOCK_CHANNEL {
@@ -97,7 +111,8 @@ where
                     break;
                 }
             }
-            Ok(ReplayRun { outputs, stats: f.host().stats() })
+            let h = f.host();
+            Ok(ReplayRun { outputs, persisted: h.persisted().to_vec(), stats: h.stats() })
         }
     }
 }

@@ -3,19 +3,27 @@
 //! answers the world's state and also talks to the other follower. With `LOCKSTEP_ACK_URL` set,
 //! acknowledgements travel on that URL (the separate ack path) instead of the session URL.
 
-use lcmtypes::{cdsp, LcmMessage};
+use lcmtypes::cdsp;
 use nodes::lcm::Lcm;
 use nodes::runtime::lockstep::{run_follower_host, run_master_host, AckPath, FollowerHooks, MasterOptions};
-use nodes::runtime::{Context, Node, NodeHost, TimerId};
+use nodes::runtime::{Channel, Context, Node, NodeHost, TimerId, Typed};
+use nodes::NodeError;
 use rand::Rng;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::Duration;
 
+const STATE: Channel<cdsp::SimClock> = Channel::new("STATE");
+const CMD_A: Channel<cdsp::SimClock> = Channel::new("CMD_A");
+const CMD_B: Channel<cdsp::SimClock> = Channel::new("CMD_B");
+const PEER_A: Channel<cdsp::SimClock> = Channel::new("PEER_A");
+const PEER_B: Channel<cdsp::SimClock> = Channel::new("PEER_B");
+
 struct World {
     x: i64,
 }
 impl Node for World {
+    type Input = Typed<cdsp::SimClock>;
     fn name(&self) -> &str {
         "world"
     }
@@ -25,14 +33,13 @@ impl Node for World {
     fn timers(&self) -> Vec<(TimerId, i64)> {
         vec![(0, 10_000)]
     }
-    fn on_message(&mut self, _ctx: &mut Context<'_>, ch: &str, d: &[u8]) -> Result<(), String> {
-        let c = cdsp::SimClock::decode(d).map_err(|e| e.to_string())?;
-        self.x = (self.x * 31 + c.tick + if ch == "CMD_A" { 1 } else { 2 }) % 1_000_000_007;
+    fn on_message(&mut self, _ctx: &mut Context<'_>, m: Typed<cdsp::SimClock>) -> Result<(), NodeError> {
+        self.x = (self.x * 31 + m.msg.tick + if m.channel == "CMD_A" { 1 } else { 2 }) % 1_000_000_007;
         Ok(())
     }
-    fn on_timer(&mut self, ctx: &mut Context<'_>, _id: TimerId) {
+    fn on_timer(&mut self, ctx: &mut Context<'_>, _id: TimerId) -> Result<(), NodeError> {
         let t = ctx.now();
-        ctx.publish_raw("STATE", cdsp::SimClock::new(t, self.x).encode().unwrap());
+        ctx.publish(&STATE, &cdsp::SimClock::new(t, self.x))
     }
 }
 
@@ -41,6 +48,7 @@ struct Controller {
     peer_value: i64,
 }
 impl Node for Controller {
+    type Input = Typed<cdsp::SimClock>;
     fn name(&self) -> &str {
         &self.name
     }
@@ -48,8 +56,8 @@ impl Node for Controller {
         let other = if self.name == "a" { "PEER_B" } else { "PEER_A" };
         vec!["STATE".into(), other.into()]
     }
-    fn on_message(&mut self, ctx: &mut Context<'_>, ch: &str, d: &[u8]) -> Result<(), String> {
-        let m = cdsp::SimClock::decode(d).map_err(|e| e.to_string())?;
+    fn on_message(&mut self, ctx: &mut Context<'_>, m: Typed<cdsp::SimClock>) -> Result<(), NodeError> {
+        let (ch, m) = (m.channel, m.msg);
         if ch.starts_with("PEER") {
             self.peer_value = m.tick;
             return Ok(());
@@ -57,10 +65,9 @@ impl Node for Controller {
         let noise: i64 = ctx.rng().gen_range(0..1000);
         let v = m.tick ^ self.peer_value ^ noise;
         let t = ctx.now();
-        let up = self.name.to_uppercase();
-        ctx.publish_raw(&format!("CMD_{up}"), cdsp::SimClock::new(t, v).encode().unwrap());
-        ctx.publish_raw(&format!("PEER_{up}"), cdsp::SimClock::new(t, v % 977).encode().unwrap());
-        Ok(())
+        let (cmd, peer) = if self.name == "a" { (CMD_A, PEER_A) } else { (CMD_B, PEER_B) };
+        ctx.publish(&cmd, &cdsp::SimClock::new(t, v))?;
+        ctx.publish(&peer, &cdsp::SimClock::new(t, v % 977))
     }
 }
 

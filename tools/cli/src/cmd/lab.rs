@@ -147,7 +147,7 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
     // preloaded queue shim raises it (nodes::lcm::logger). Without the shim we refuse to start.
     let log_path = out.join("session.lcmlog");
     let _ = std::fs::remove_file(&log_path);
-    let shim = nodes::lcm::logger::find_queue_shim(&bin_dir).map_err(anyhow::Error::msg)?;
+    let shim = nodes::lcm::logger::find_queue_shim(&bin_dir)?;
     let logger = nodes::lcm::logger::logger_command(&url, &log_path, &shim)
         .spawn()
         .context("starting lcm-logger (apt-get install liblcm-bin; tools/lab installs it)")?;

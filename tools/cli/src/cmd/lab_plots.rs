@@ -19,8 +19,7 @@ pub fn plot_all(dir: &Path, tasks: &[String]) -> anyhow::Result<()> {
         }
         let model =
             PoseModel::load(&model_path).with_context(|| format!("loading {}", model_path.display()))?;
-        let demos =
-            nodes::lab::demo_logger::load_all(&dir.join("demos"), task).map_err(anyhow::Error::msg)?;
+        let demos = nodes::lab::demo_logger::load_all(&dir.join("demos"), task)?;
         let goal = model.goal();
         let mut pairs = Vec::new();
         for d in &demos {

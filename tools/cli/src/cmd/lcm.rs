@@ -11,6 +11,10 @@
 //! cdsp.certificate_t 0x…
 //! $ cdsp lcm types --lcm-dir lcmtypes/lcm
 //! ```
+//!
+//! `cdsp lcm channels` prints the channel registry (`nodes::lab::registry`): every channel of a
+//! lab session with its type, publishers, subscribers, rate and delivery class, as a table, or
+//! with `--json` as one JSON array.
 
 use std::path::PathBuf;
 
@@ -23,6 +27,50 @@ pub enum LcmCommand {
         #[arg(long)]
         lcm_dir: Option<PathBuf>,
     },
+    /// The channel registry: every lab channel, its type, who publishes and subscribes, its rate
+    /// and delivery class.
+    Channels {
+        /// One JSON array instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// The table `cdsp lcm channels` prints: one row per channel, columns padded.
+pub fn channel_table() -> String {
+    use nodes::lab::registry::{Bus, Delivery, CHANNELS};
+    let list = |p: &[nodes::lab::registry::Party]| {
+        if p.is_empty() {
+            "-".to_string()
+        } else {
+            p.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(",")
+        }
+    };
+    let mut rows = vec![["CHANNEL", "TYPE", "FROM", "TO", "DELIVERY", "RATE"].map(String::from)];
+    for c in CHANNELS {
+        let delivery = match c.delivery {
+            Delivery::Reliable => "reliable",
+            Delivery::Stream => "stream",
+        };
+        let name = if c.bus == Bus::Acks { format!("{} (ack URL)", c.name) } else { c.name.to_string() };
+        rows.push([
+            name,
+            c.type_name.to_string(),
+            list(c.publishers),
+            list(c.subscribers),
+            delivery.to_string(),
+            c.rate.to_string(),
+        ]);
+    }
+    let widths: Vec<usize> =
+        (0..6).map(|i| rows.iter().map(|r| r[i].chars().count()).max().unwrap_or(0)).collect();
+    let mut out = String::new();
+    for r in &rows {
+        let cells: Vec<String> = r.iter().zip(&widths).map(|(c, w)| format!("{c:<w$}")).collect();
+        out += cells.join("  ").trim_end();
+        out.push('\n');
+    }
+    out
 }
 
 /// The lines `cdsp lcm types` prints.
@@ -44,12 +92,35 @@ pub fn run(c: LcmCommand) -> anyhow::Result<()> {
             }
             Ok(())
         }
+        LcmCommand::Channels { json } => {
+            if json {
+                println!("{}", serde_json::to_string_pretty(&nodes::lab::registry::to_json())?);
+            } else {
+                print!("{}", channel_table());
+            }
+            Ok(())
+        }
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_channel_table_lists_every_registry_channel_with_its_type() {
+        let t = channel_table();
+        let lines: Vec<&str> = t.lines().collect();
+        assert_eq!(lines.len(), nodes::lab::registry::CHANNELS.len() + 1);
+        assert!(lines[0].starts_with("CHANNEL"));
+        let pose = lines.iter().find(|l| l.starts_with("POSE_COMMAND ")).unwrap();
+        assert!(
+            pose.contains("cdsp.pose_command_t")
+                && pose.contains("pose_generator")
+                && pose.contains("stream")
+        );
+        assert!(lines.iter().any(|l| l.starts_with("SIM_ACK (ack URL)")));
+    }
 
     #[test]
     fn compiled_and_run_time_lists_agree() {

@@ -1,56 +1,12 @@
-//! Lockstep simulated time: the driver owns the world clock, every other node follows it.
-//!
-//! Protocol (channels [`SIM_CLOCK_CHANNEL`], [`SIM_ACK_CHANNEL`], types `cdsp.sim_clock_t`,
-//! `cdsp.sim_ack_t`):
-//! 1. The master (the driver) at tick `n`, time `t`: delivers the messages it buffered during the
-//!    previous tick (canonical order), fires its timers due by `t`, publishes its outputs, then
-//!    publishes `sim_clock_t { utime: t, tick: n, channels, counts }`: for every channel of the
-//!    session, how many messages were published on it since tick 0, its own of tick `n` included.
-//! 2. Each follower buffers what it receives. On `sim_clock_t` it waits until it holds as many
-//!    messages of each channel it subscribes to as the clock counts, sets its clock to `t`,
-//!    delivers exactly those in canonical order (by channel name, arrival order within a
-//!    channel), fires its timers due by `t`, publishes its outputs, then
-//!    `sim_ack_t { tick: n, node, num_published }`. Later messages wait for their own tick.
-//! 3. The master waits until every follower acknowledged tick `n` *and* every message published
-//!    for it has reached the master itself (it subscribes to every channel, its own come back by
-//!    multicast loop-back; the count is its own publications plus the acks' `num_published`),
-//!    then goes to `n + 1`, whose clock therefore counts all of tick `n`.
-//!
-//! Why this is deterministic across processes: a tick's batch is fixed by the counts in its
-//! clock, not by the order in which datagrams from different senders reach a socket (which the
-//! kernel does not promise: under load, loop-back delivery is deferred to `ksoftirqd` and a
-//! sender migrating between CPUs can have two datagrams overtake each other). What remains
-//! assumed is that one channel's messages, which all come from its one publisher, arrive in the
-//! order they were sent. A lost datagram stops the session with an error
-//! ([`LockstepError::Lost`] at the master, [`LockstepError::Incomplete`] at a follower, after
-//! [`MESSAGE_WAIT`]) instead of silently changing it. A log replayed through [`Follower`] gets
-//! the same batches wherever the logger put the messages.
-//!
-//! Acknowledgements travel one of two ways ([`AckPath`]). [`AckPath::Shared`]: on the session's
-//! own LCM. [`AckPath::Separate`] (what the nodes use on udpm): on a second LCM (by default the
-//! session's port + 1, [`ack_url_for`]) that only the master listens to. Every datagram of a
-//! session wakes every process on it, and half of a lab session's datagrams would be acks (four
-//! followers, one clock), so keeping them off the session URL halves the kernel's fan-out.
-//! `lcm-logger` on the session URL then does not see the acks; record the ack URL with a second
-//! logger to watch them.
-//!
-//! Start-up barrier: before tick 0 the master repeats a warm-up clock ([`WARMUP_TICK`]) until all
-//! followers answered it, so no follower misses tick 0's messages. [`END_TICK`] tells followers
-//! the session is over.
-//!
-//! [`Follower`] and [`Master`] are pure (no LCM); [`run_follower`] and [`run_master`] wire them to
-//! a live [`Lcm`].
+//! The lockstep protocol's pure state machines: [`Follower`] (buffers messages, handles a tick
+//! once the clock's counts are met) and [`Master`] (owns the clock, counts every channel, waits
+//! for acknowledgements). No LCM, no threads, no clock: the transports and the in-process lab
+//! feed them bytes. See the [module docs](super) for the protocol.
 
-use super::{Node, NodeHost, NodeStats, Outgoing};
-use crate::lcm::{Lcm, LcmError, ReceivedMessage};
-use crossbeam_channel::Receiver;
+use crate::runtime::{Node, NodeHost, Outgoing};
 use lcmtypes::cdsp::{SimAck, SimClock};
 use lcmtypes::LcmMessage;
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
-use std::os::fd::RawFd;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
-use std::time::{Duration, Instant};
 
 /// Channel of the world clock.
 pub const SIM_CLOCK_CHANNEL: &str = "SIM_CLOCK";
@@ -417,426 +373,33 @@ impl<N: Node> Master<N> {
     }
 }
 
-/// How followers' acknowledgements travel (see the module doc).
-#[derive(Clone, Default)]
-pub enum AckPath {
-    /// On the session's own LCM.
-    #[default]
-    Shared,
-    /// On a second LCM that only the master subscribes to.
-    Separate(Arc<Lcm>),
-}
-
-/// The default ack URL of a udpm session URL: the same group and options, port + 1 (a udpm
-/// socket hears every group joined on its port, so a different port is what keeps acks away).
-/// `None` for other providers (memq, file) and malformed URLs: use [`AckPath::Shared`] there.
-/// An empty URL means LCM's default, `udpm://239.255.76.67:7667`.
-///
-/// ```
-/// use nodes::runtime::lockstep::ack_url_for;
-/// assert_eq!(ack_url_for("udpm://239.255.76.67:7667?ttl=0").as_deref(), Some("udpm://239.255.76.67:7668?ttl=0"));
-/// assert_eq!(ack_url_for("memq://"), None);
-/// ```
-pub fn ack_url_for(url: &str) -> Option<String> {
-    let url = if url.is_empty() { "udpm://239.255.76.67:7667" } else { url };
-    let rest = url.strip_prefix("udpm://")?;
-    let (addr, query) = match rest.find('?') {
-        Some(i) => (&rest[..i], &rest[i..]),
-        None => (rest, ""),
-    };
-    let (host, port) = addr.rsplit_once(':')?;
-    let port: u16 = port.parse().ok()?;
-    Some(format!("udpm://{host}:{}{query}", port.checked_add(1)?))
-}
-
-fn clock_msg(clock: SimClock) -> Outgoing {
+pub(crate) fn clock_msg(clock: SimClock) -> Outgoing {
     let data = clock.encode().expect("sim clock encodes");
     Outgoing { utime: clock.utime, channel: SIM_CLOCK_CHANNEL.to_owned(), data }
 }
 
-fn ack_msg(utime: i64, tick: i64, node: &str, n: usize) -> Vec<u8> {
+pub(crate) fn ack_msg(utime: i64, tick: i64, node: &str, n: usize) -> Vec<u8> {
     SimAck { utime, tick, node: node.to_owned(), num_published: n as i32 }.encode().expect("sim ack encodes")
-}
-
-/// Subscribes `channels` on `lcm` and forwards every message into a crossbeam channel, from a
-/// receive thread that handles LCM until `stop` is set. Returns the receiver and the thread.
-pub fn spawn_receiver(
-    lcm: Arc<Lcm>,
-    channels: &[String],
-    stop: Arc<AtomicBool>,
-) -> Result<(Receiver<ReceivedMessage>, std::thread::JoinHandle<Result<(), LcmError>>), LcmError> {
-    let rx = subscribe_into(&lcm, channels)?;
-    let handle = std::thread::Builder::new()
-        .name("lcm-recv".into())
-        .spawn(move || {
-            while !stop.load(Ordering::Relaxed) {
-                lcm.handle_timeout(Duration::from_millis(20))?;
-            }
-            Ok(())
-        })
-        .expect("spawn receive thread");
-    Ok((rx, handle))
-}
-
-/// Subscribes `channels` on `lcm`, forwarding every message into the returned receiver; the
-/// caller's own thread dispatches with [`next_message`]. The lockstep executors do this instead
-/// of [`spawn_receiver`]: a receive thread of ours adds a second wake-up (and a context switch)
-/// to every datagram on top of LCM's own receive thread, and in lockstep every node is woken by
-/// every datagram of the session.
-fn subscribe_into(lcm: &Lcm, channels: &[String]) -> Result<Receiver<ReceivedMessage>, LcmError> {
-    let (tx, rx) = crossbeam_channel::unbounded();
-    for ch in channels {
-        let tx = tx.clone();
-        lcm.subscribe(ch, move |m| {
-            let _ = tx.send(m.clone());
-        })?;
-    }
-    Ok(rx)
-}
-
-/// The next message for the subscriptions of [`subscribe_into`], handling LCM on this thread for
-/// at most `timeout`; `None` when nothing came.
-fn next_message(
-    lcm: &Lcm,
-    rx: &Receiver<ReceivedMessage>,
-    timeout: Duration,
-) -> Result<Option<ReceivedMessage>, LcmError> {
-    let deadline = Instant::now() + timeout;
-    loop {
-        if let Ok(m) = rx.try_recv() {
-            return Ok(Some(m));
-        }
-        let now = Instant::now();
-        if now >= deadline {
-            return Ok(None);
-        }
-        // At least 1 ms: LCM's timeout has millisecond resolution and 0 would spin.
-        lcm.handle_timeout((deadline - now).max(Duration::from_millis(1)))?;
-    }
-}
-
-fn publish_all(lcm: &Lcm, out: &[Outgoing]) -> Result<(), LcmError> {
-    for o in out {
-        lcm.publish(&o.channel, &o.data)?;
-    }
-    Ok(())
-}
-
-/// Errors of the lockstep executors.
-#[derive(Debug, thiserror::Error)]
-pub enum LockstepError {
-    /// Transport failure.
-    #[error(transparent)]
-    Lcm(#[from] LcmError),
-    /// Followers did not answer in time.
-    #[error("tick {tick}: no acknowledgement from {missing:?} within {timeout:?}; are those nodes running on the same LCM URL and ack URL?")]
-    AckTimeout { tick: i64, missing: Vec<String>, timeout: Duration },
-    /// Every follower answered, but not every message published on the session URL arrived.
-    #[error("tick {tick}: every follower acknowledged, but only {received} of the {expected} messages published on the session URL since tick 0 arrived within {timeout:?}: datagrams were lost (raise recv_buf_size in the URL, or check for another process on this port)")]
-    Lost { tick: i64, received: u64, expected: u64, timeout: Duration },
-    /// A follower got a clock but not all the messages it announced.
-    #[error("{node}, tick {tick}: the clock announced messages that did not arrive within {timeout:?} ((channel, arrived, announced): {missing:?}): datagrams were lost (raise recv_buf_size in the URL)")]
-    Incomplete { tick: i64, node: String, missing: Vec<(String, usize, usize)>, timeout: Duration },
-}
-
-/// Runs a follower on a live LCM until the master ends the session (or `stop` is set), acking
-/// on the same LCM. Returns the node's counters.
-pub fn run_follower<N: Node>(
-    node: N,
-    seed: u64,
-    lcm: Arc<Lcm>,
-    stop: Arc<AtomicBool>,
-) -> Result<NodeStats, LockstepError> {
-    run_follower_host(NodeHost::new(node, seed), lcm, &AckPath::Shared, &FollowerHooks::default(), stop)
-}
-
-/// What a follower does besides the protocol.
-#[derive(Debug, Clone, Default)]
-pub struct FollowerHooks {
-    /// Write the node's latest heartbeat status (`t = … s: …`) to this file, replaced atomically
-    /// at every heartbeat: a supervisor can show progress without joining the session URL.
-    pub status_file: Option<std::path::PathBuf>,
-}
-
-/// Writes the status of the last heartbeat among `outputs` to `path` (through a temporary file
-/// and a rename, so readers never see half a line). Failures are logged, never fatal.
-fn write_status(path: &std::path::Path, node: &str, outputs: &[Outgoing]) {
-    let channel = super::heartbeat_channel(node);
-    let Some(hb) = outputs.iter().rev().find(|o| o.channel == channel) else { return };
-    let Ok(h) = lcmtypes::cdsp::Heartbeat::decode(&hb.data) else { return };
-    let tmp = path.with_extension("tmp");
-    let line = format!("{}\n", super::heartbeat_line(&h));
-    if let Err(e) = std::fs::write(&tmp, line).and_then(|()| std::fs::rename(&tmp, path)) {
-        tracing::warn!(node, "cannot write the status file {}: {e}", path.display());
-    }
-}
-
-/// As [`run_follower`], with a prepared host (e.g. with heartbeats), an ack path and hooks.
-pub fn run_follower_host<N: Node>(
-    host: NodeHost<N>,
-    lcm: Arc<Lcm>,
-    acks: &AckPath,
-    hooks: &FollowerHooks,
-    stop: Arc<AtomicBool>,
-) -> Result<NodeStats, LockstepError> {
-    let ack_lcm: &Lcm = match acks {
-        AckPath::Shared => &lcm,
-        AckPath::Separate(l) => l,
-    };
-    let name = host.node().name().to_owned();
-    let mut channels = host.node().subscriptions();
-    channels.push(SIM_CLOCK_CHANNEL.to_owned());
-    let mut f = Follower::new(host);
-    let rx = subscribe_into(&lcm, &channels)?;
-    let finish = |s: FollowerStep| -> Result<(), LockstepError> {
-        publish_all(&lcm, &s.outputs)?;
-        if let Some(p) = &hooks.status_file {
-            write_status(p, &name, &s.outputs);
-        }
-        ack_lcm.publish(SIM_ACK_CHANNEL, &ack_msg(s.utime, s.tick, &name, s.outputs.len()))?;
-        Ok(())
-    };
-    let mut waiting_since: Option<Instant> = None;
-    let result = (|| {
-        while !stop.load(Ordering::Relaxed) && !f.ended() {
-            let Some(m) = next_message(&lcm, &rx, Duration::from_millis(100))? else {
-                if let (Some(t0), Some(tick)) = (waiting_since, f.pending_tick()) {
-                    if t0.elapsed() > MESSAGE_WAIT {
-                        return Err(LockstepError::Incomplete {
-                            tick,
-                            node: name.clone(),
-                            missing: f.missing(),
-                            timeout: MESSAGE_WAIT,
-                        });
-                    }
-                }
-                continue;
-            };
-            if m.channel == SIM_CLOCK_CHANNEL {
-                let tick = SimClock::decode(&m.data).map(|c| (c.tick, c.utime)).ok();
-                for s in f.on_clock(&m.data) {
-                    finish(s)?;
-                }
-                // Answer the warm-up every time (the master may have missed an answer).
-                if let Some((WARMUP_TICK, utime)) = tick {
-                    ack_lcm.publish(SIM_ACK_CHANNEL, &ack_msg(utime, WARMUP_TICK, &name, 0))?;
-                }
-            } else {
-                f.buffer(m.channel, m.data);
-                if let Some(s) = f.try_step() {
-                    finish(s)?;
-                }
-            }
-            waiting_since = match (f.pending_tick(), waiting_since) {
-                (Some(_), Some(t0)) => Some(t0),
-                (Some(_), None) => Some(Instant::now()),
-                (None, _) => None,
-            };
-        }
-        Ok(())
-    })();
-    stop.store(true, Ordering::Relaxed);
-    result.map(|()| f.host().stats())
-}
-
-/// How long a follower waits for the messages a clock announced before it gives up: they were
-/// all published before the clock (the master counted them), so only a lost datagram delays them.
-pub const MESSAGE_WAIT: Duration = Duration::from_secs(10);
-
-/// Options of [`run_master`].
-#[derive(Debug, Clone)]
-pub struct MasterOptions {
-    /// Simulated start time (µs).
-    pub start_utime: i64,
-    /// Tick length (µs).
-    pub dt: i64,
-    /// Run this many ticks at most (the node may also stop earlier via `ctx.request_stop()`).
-    pub max_ticks: i64,
-    /// Give up if a follower does not answer within this long.
-    pub ack_timeout: Duration,
-    /// Pace ticks to the wall clock (`--realtime`) instead of running as fast as possible.
-    pub realtime: bool,
-}
-
-/// Runs the clock-owning node as lockstep master on a live LCM.
-pub fn run_master<N: Node>(
-    node: N,
-    seed: u64,
-    followers: Vec<String>,
-    lcm: Arc<Lcm>,
-    opts: &MasterOptions,
-    stop: Arc<AtomicBool>,
-) -> Result<NodeStats, LockstepError> {
-    run_master_host(NodeHost::new(node, seed), followers, lcm, &AckPath::Shared, opts, stop)
-}
-
-/// Where the master's next message came from.
-enum Source {
-    Session,
-    Acks,
-}
-
-/// The master's inbox: the session URL and, on the separate path, the ack URL.
-struct Inbox<'a> {
-    lcm: &'a Lcm,
-    rx: Receiver<ReceivedMessage>,
-    acks: Option<(&'a Lcm, Receiver<ReceivedMessage>)>,
-}
-
-impl Inbox<'_> {
-    /// The next message from either URL within `timeout`.
-    fn next(&self, timeout: Duration) -> Result<Option<(Source, ReceivedMessage)>, LcmError> {
-        let Some((ack_lcm, ack_rx)) = &self.acks else {
-            return Ok(next_message(self.lcm, &self.rx, timeout)?.map(|m| (Source::Session, m)));
-        };
-        let deadline = Instant::now() + timeout;
-        loop {
-            if let Ok(m) = self.rx.try_recv() {
-                return Ok(Some((Source::Session, m)));
-            }
-            if let Ok(m) = ack_rx.try_recv() {
-                return Ok(Some((Source::Acks, m)));
-            }
-            let now = Instant::now();
-            if now >= deadline {
-                return Ok(None);
-            }
-            let ms = (deadline - now).as_millis().clamp(1, i32::MAX as u128) as i32;
-            let ready = poll_readable(&[self.lcm.fileno(), ack_lcm.fileno()], ms);
-            // poll said readable, so a zero timeout dispatches without blocking.
-            if ready[0] {
-                self.lcm.handle_timeout(Duration::ZERO)?;
-            }
-            if ready[1] {
-                ack_lcm.handle_timeout(Duration::ZERO)?;
-            }
-        }
-    }
-}
-
-/// Which of `fds` are readable within `timeout_ms` (all false on timeout or EINTR).
-fn poll_readable(fds: &[RawFd; 2], timeout_ms: i32) -> [bool; 2] {
-    let mut p = fds.map(|fd| libc::pollfd { fd, events: libc::POLLIN, revents: 0 });
-    // SAFETY: p is a valid array of pollfd for the duration of the call.
-    let n = unsafe { libc::poll(p.as_mut_ptr(), p.len() as libc::nfds_t, timeout_ms) };
-    if n <= 0 {
-        return [false; 2];
-    }
-    p.map(|q| q.revents & (libc::POLLIN | libc::POLLERR | libc::POLLHUP) != 0)
-}
-
-/// As [`run_master`], with a prepared host (e.g. with heartbeats) and the followers' ack path.
-pub fn run_master_host<N: Node>(
-    host: NodeHost<N>,
-    followers: Vec<String>,
-    lcm: Arc<Lcm>,
-    acks: &AckPath,
-    opts: &MasterOptions,
-    stop: Arc<AtomicBool>,
-) -> Result<NodeStats, LockstepError> {
-    // Every channel, to count them (Master::on_message buffers only the subscribed ones).
-    let mut m = Master::new(host, followers, opts.start_utime, opts.dt).with_counting();
-    let (tx, rx) = crossbeam_channel::unbounded();
-    lcm.subscribe_pattern(".*", move |msg| {
-        let _ = tx.send(msg.clone());
-    })?;
-    let inbox = match acks {
-        AckPath::Shared => Inbox { lcm: &lcm, rx, acks: None },
-        AckPath::Separate(ack_lcm) => Inbox {
-            lcm: &lcm,
-            rx,
-            acks: Some((ack_lcm, subscribe_into(ack_lcm, &[SIM_ACK_CHANNEL.to_owned()])?)),
-        },
-    };
-    let feed = |m: &mut Master<N>, (from, msg): (Source, ReceivedMessage)| match from {
-        Source::Session => m.on_message(&msg.channel, &msg.data),
-        Source::Acks => m.on_ack(&msg.data),
-    };
-    let wall0 = Instant::now();
-    let result = (|| -> Result<(), LockstepError> {
-        // Barrier: repeat the warm-up clock until everyone is listening.
-        let w = m.warmup_clock();
-        let deadline = Instant::now() + opts.ack_timeout;
-        while !m.all_acked() {
-            lcm.publish(&w.channel, &w.data)?;
-            let until = Instant::now() + Duration::from_millis(50);
-            while let Some(x) = inbox.next(until.saturating_duration_since(Instant::now()))? {
-                feed(&mut m, x);
-            }
-            if Instant::now() > deadline {
-                return Err(LockstepError::AckTimeout {
-                    tick: m.tick(),
-                    missing: m.missing(),
-                    timeout: opts.ack_timeout,
-                });
-            }
-        }
-        // Let the barrier's stragglers (repeated clocks, late acks) arrive before counting starts.
-        while let Some(x) = inbox.next(Duration::from_millis(30))? {
-            feed(&mut m, x);
-        }
-        for _ in 0..opts.max_ticks {
-            if stop.load(Ordering::Relaxed) || m.host().stop_requested() {
-                break;
-            }
-            let out = m.begin_tick();
-            if opts.realtime {
-                let due = wall0 + Duration::from_micros((m.utime() - opts.start_utime).max(0) as u64);
-                if let Some(wait) = due.checked_duration_since(Instant::now()) {
-                    std::thread::sleep(wait);
-                }
-            }
-            publish_all(&lcm, &out)?;
-            let deadline = Instant::now() + opts.ack_timeout;
-            while !m.tick_complete() {
-                match inbox.next(deadline.saturating_duration_since(Instant::now()))? {
-                    Some(x) => feed(&mut m, x),
-                    None if !m.all_acked() => {
-                        return Err(LockstepError::AckTimeout {
-                            tick: m.tick(),
-                            missing: m.missing(),
-                            timeout: opts.ack_timeout,
-                        })
-                    }
-                    None => {
-                        let (received, expected) = m.counts();
-                        return Err(LockstepError::Lost {
-                            tick: m.tick(),
-                            received,
-                            expected,
-                            timeout: opts.ack_timeout,
-                        });
-                    }
-                }
-            }
-        }
-        Ok(())
-    })();
-    // Tell followers we are done, whatever happened.
-    let e = m.end_clock();
-    for _ in 0..3 {
-        let _ = lcm.publish(&e.channel, &e.data);
-    }
-    stop.store(true, Ordering::Relaxed);
-    result.map(|()| m.host().stats())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::runtime::{Context, TimerId};
+    use crate::runtime::{Context, Raw, TimerId};
+    use crate::NodeError;
 
     /// Follower: answers each "STATE" with a "CMD" carrying the state's value + the clock.
     struct Responder;
     impl Node for Responder {
+        type Input = Raw;
         fn name(&self) -> &str {
             "responder"
         }
         fn subscriptions(&self) -> Vec<String> {
             vec!["STATE".into()]
         }
-        fn on_message(&mut self, ctx: &mut Context<'_>, _c: &str, d: &[u8]) -> Result<(), String> {
-            let mut v = d.to_vec();
+        fn on_message(&mut self, ctx: &mut Context<'_>, m: Raw) -> Result<(), NodeError> {
+            let mut v = m.data;
             v.extend(ctx.now().to_le_bytes());
             ctx.publish_raw("CMD", v);
             Ok(())
@@ -848,6 +411,7 @@ mod tests {
         n: u8,
     }
     impl Node for World {
+        type Input = Raw;
         fn name(&self) -> &str {
             "world"
         }
@@ -857,13 +421,14 @@ mod tests {
         fn timers(&self) -> Vec<(TimerId, i64)> {
             vec![(0, 10_000)]
         }
-        fn on_message(&mut self, _ctx: &mut Context<'_>, _c: &str, d: &[u8]) -> Result<(), String> {
-            self.cmds.push(d.to_vec());
+        fn on_message(&mut self, _ctx: &mut Context<'_>, m: Raw) -> Result<(), NodeError> {
+            self.cmds.push(m.data);
             Ok(())
         }
-        fn on_timer(&mut self, ctx: &mut Context<'_>, _id: TimerId) {
+        fn on_timer(&mut self, ctx: &mut Context<'_>, _id: TimerId) -> Result<(), NodeError> {
             self.n += 1;
             ctx.publish_raw("STATE", vec![self.n]);
+            Ok(())
         }
     }
 
@@ -1007,19 +572,6 @@ mod tests {
         assert!(m.tick_complete());
         let next = m.begin_tick();
         assert!(next.len() >= 2, "the CMD was delivered and the next tick published");
-    }
-
-    #[test]
-    fn ack_urls() {
-        assert_eq!(ack_url_for("").as_deref(), Some("udpm://239.255.76.67:7668"));
-        assert_eq!(
-            ack_url_for("udpm://239.255.76.67:29656?ttl=0&recv_buf_size=4194304").as_deref(),
-            Some("udpm://239.255.76.67:29657?ttl=0&recv_buf_size=4194304")
-        );
-        assert_eq!(ack_url_for("udpm://239.255.76.67:65535"), None);
-        assert_eq!(ack_url_for("udpm://239.255.76.67"), None);
-        assert_eq!(ack_url_for("memq://"), None);
-        assert_eq!(ack_url_for("file:///tmp/x.lcmlog"), None);
     }
 
     #[test]
