@@ -15,7 +15,11 @@ fn on(out: &[Outgoing], channel: &str) -> Vec<Vec<u8>> {
 fn trainer_refuses_too_few_demos_and_garbage() {
     let mut h = NodeHost::new(Trainer::new(None, Vec::new()), 1);
     let out = h.deliver(0, "DEMONSTRATION", b"\x00\x01garbage");
-    assert_eq!(out.iter().map(|o| o.channel.as_str()).collect::<Vec<_>>(), ["CONFIG_TRAINER"], "only the start");
+    assert_eq!(
+        out.iter().map(|o| o.channel.as_str()).collect::<Vec<_>>(),
+        ["CONFIG_TRAINER"],
+        "only the start"
+    );
     let req = cdsp::TrainRequest { task: "pouring".into(), request_id: 4, ..Default::default() };
     let out = h.deliver(1, "TRAIN_REQUEST", &req.encode().unwrap());
     assert_eq!(

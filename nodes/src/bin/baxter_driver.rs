@@ -6,6 +6,7 @@ mod common;
 
 use clap::Parser;
 use nodes::lab::driver::{BaxterDriver, DriverConfig};
+use nodes::lab::registry::LabNode;
 use nodes::shell::Mode;
 
 #[derive(Parser)]
@@ -33,6 +34,12 @@ struct Args {
 fn main() -> anyhow::Result<()> {
     common::init_logging();
     let a = Args::parse();
+    let spec_run = common::run_from_spec(&a.common, LabNode::BaxterDriver, |s| {
+        Ok(BaxterDriver::new(s.driver_config())?)
+    });
+    if spec_run?.is_some() {
+        return Ok(());
+    }
     let mut cfg = DriverConfig::default();
     cfg.emulator.seed = a.noise_seed;
     cfg.emulator.position_noise_std = a.noise_rad;

@@ -4,6 +4,8 @@
 mod common;
 
 use clap::Parser;
+use nodes::lab::demo_logger::DemoLogger;
+use nodes::lab::registry::LabNode;
 use nodes::shell::Mode;
 use std::path::PathBuf;
 
@@ -12,15 +14,23 @@ use std::path::PathBuf;
 struct Args {
     #[command(flatten)]
     common: common::Common,
-    /// Dataset directory (demonstrations go to DIR/<task>/demo_<id>.json).
+    /// Dataset directory (demonstrations go to DIR/<task>/demo_<id>.json); needed without --spec.
     #[arg(long)]
-    dataset: PathBuf,
+    dataset: Option<PathBuf>,
 }
 
 fn main() -> anyhow::Result<()> {
     common::init_logging();
     let a = Args::parse();
-    let node = nodes::lab::demo_logger::DemoLogger::new(robot::Arm::Left, Some(a.dataset))?;
+    if common::run_from_spec(&a.common, LabNode::DemoLogger, |s| {
+        DemoLogger::from_config(&s.demo_logger_config())
+    })?
+    .is_some()
+    {
+        return Ok(());
+    }
+    let Some(dataset) = a.dataset else { anyhow::bail!("--dataset DIR is needed (or --spec FILE)") };
+    let node = DemoLogger::new(robot::Arm::Left, Some(dataset))?;
     nodes::shell::run(node, &a.common.shell(Mode::Follower))?;
     Ok(())
 }

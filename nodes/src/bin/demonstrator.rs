@@ -6,6 +6,8 @@ mod common;
 
 use clap::Parser;
 use nodes::lab::demonstrator::{Demonstrator, SessionConfig};
+use nodes::lab::registry::LabNode;
+use nodes::lab::spec::{goal_offset, push_displacement};
 use nodes::shell::Mode;
 use std::path::PathBuf;
 
@@ -20,9 +22,9 @@ struct Args {
     demos: usize,
     #[arg(long, default_value_t = 50)]
     trials: usize,
-    /// Where the trial results go (JSON).
+    /// Where the trial results go (JSON); needed without --spec.
     #[arg(long)]
-    results: PathBuf,
+    results: Option<PathBuf>,
     /// Push the arm this many seconds into every trial (joint displacement of 0.15 rad on s0, e1).
     #[arg(long)]
     push_at: Option<f64>,
@@ -34,13 +36,19 @@ struct Args {
 fn main() -> anyhow::Result<()> {
     common::init_logging();
     let a = Args::parse();
+    if common::run_from_spec(&a.common, LabNode::Demonstrator, |s| Demonstrator::new(s.session_config()))?
+        .is_some()
+    {
+        return Ok(());
+    }
+    let Some(results) = a.results else { anyhow::bail!("--results FILE is needed (or --spec FILE)") };
     let cfg = SessionConfig {
         tasks: a.tasks,
         demos_per_task: a.demos,
         trials: a.trials,
-        report: Some(a.results),
-        push: a.push_at.map(|t| (t, [0.15, 0.0, 0.0, -0.15, 0.0, 0.0, 0.0])),
-        goal_change: a.goal_change_at.map(|t| (t, [0.0, 0.03, 0.0])),
+        report: Some(results),
+        push: a.push_at.map(|t| (t, push_displacement())),
+        goal_change: a.goal_change_at.map(|t| (t, goal_offset())),
         seed: a.common.seed,
         ..SessionConfig::default()
     };

@@ -5,6 +5,7 @@ mod common;
 
 use clap::Parser;
 use nodes::lab::generator::{GeneratorConfig, PoseGenerator};
+use nodes::lab::registry::LabNode;
 use nodes::shell::Mode;
 
 #[derive(Parser)]
@@ -20,6 +21,12 @@ struct Args {
 fn main() -> anyhow::Result<()> {
     common::init_logging();
     let a = Args::parse();
+    let spec_run = common::run_from_spec(&a.common, LabNode::PoseGenerator, |s| {
+        Ok(PoseGenerator::new(s.generator_config()))
+    });
+    if spec_run?.is_some() {
+        return Ok(());
+    }
     let cfg = GeneratorConfig { timeout_s: a.timeout_s, ..GeneratorConfig::default() };
     nodes::shell::run(PoseGenerator::new(cfg), &a.common.shell(Mode::Follower))?;
     Ok(())

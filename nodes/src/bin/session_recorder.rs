@@ -5,6 +5,8 @@
 mod common;
 
 use clap::Parser;
+use nodes::lab::recorder::Recorder;
+use nodes::lab::registry::LabNode;
 use nodes::shell::Mode;
 use std::path::PathBuf;
 
@@ -13,15 +15,23 @@ use std::path::PathBuf;
 struct Args {
     #[command(flatten)]
     common: common::Common,
-    /// The LCM log to write.
+    /// The LCM log to write; needed without --spec.
     #[arg(long)]
-    out: PathBuf,
+    out: Option<PathBuf>,
 }
 
 fn main() -> anyhow::Result<()> {
     common::init_logging();
     let a = Args::parse();
-    let node = nodes::lab::recorder::Recorder::create(&a.out)?;
+    if common::run_from_spec(&a.common, LabNode::SessionRecorder, |s| {
+        Ok(Recorder::create(&s.recorder_out())?)
+    })?
+    .is_some()
+    {
+        return Ok(());
+    }
+    let Some(out) = a.out else { anyhow::bail!("--out FILE is needed (or --spec FILE)") };
+    let node = Recorder::create(&out)?;
     nodes::shell::run(node, &a.common.shell(Mode::Follower))?;
     Ok(())
 }

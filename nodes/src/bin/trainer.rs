@@ -4,6 +4,7 @@
 mod common;
 
 use clap::Parser;
+use nodes::lab::registry::LabNode;
 use nodes::lab::trainer::{Trainer, TrainerConfig};
 use nodes::shell::Mode;
 use std::path::PathBuf;
@@ -13,9 +14,9 @@ use std::path::PathBuf;
 struct Args {
     #[command(flatten)]
     common: common::Common,
-    /// Where models are written (DIR/<task>.json).
+    /// Where models are written (DIR/<task>.json); needed without --spec.
     #[arg(long)]
-    models: PathBuf,
+    models: Option<PathBuf>,
     /// Also load the demonstrations already persisted in this dataset directory, for these tasks.
     #[arg(long)]
     dataset: Option<PathBuf>,
@@ -26,7 +27,13 @@ struct Args {
 fn main() -> anyhow::Result<()> {
     common::init_logging();
     let a = Args::parse();
-    let cfg = TrainerConfig { models: Some(a.models), dataset: a.dataset, tasks: a.tasks };
+    if common::run_from_spec(&a.common, LabNode::Trainer, |s| Trainer::from_config(s.trainer_config()))?
+        .is_some()
+    {
+        return Ok(());
+    }
+    let Some(models) = a.models else { anyhow::bail!("--models DIR is needed (or --spec FILE)") };
+    let cfg = TrainerConfig { models: Some(models), dataset: a.dataset, tasks: a.tasks };
     let node = Trainer::from_config(cfg)?;
     nodes::shell::run(node, &a.common.shell(Mode::Follower))?;
     Ok(())

@@ -2,9 +2,7 @@
 //!
 //! On `DEMO_CONTROL` START it records the arm's `JOINT_STATE` stream; on STOP it converts the
 //! joint trajectory with forward kinematics into gripper poses (quaternions on one hemisphere),
-//! trims the still start and end, estimates linear / angular velocities and accelerations by
-//! first-order forward differences with a third-order median filter (Algorithm 1 step 2),
-//! persists the demonstration through the executor (`<dir>/<task>/demo_<id>.json`, see
+//! trims the still start and end, persists the demonstration through the executor (`<dir>/<task>/demo_<id>.json`, see
 //! [`crate::runtime::persist`]) and, once it is on disk, publishes it on `DEMONSTRATION`.
 //! DISCARD, or a START while recording, drops the recording with a message; a finished
 //! demonstration is never lost.
@@ -13,8 +11,7 @@ use super::registry as reg;
 use crate::runtime::{Context, Node};
 use crate::NodeError;
 use lcmtypes::cdsp;
-use learner::demo::median3;
-use learner::quat::{align_hemisphere, angular_velocity, Quat};
+use learner::quat::{align_hemisphere, Quat};
 use nalgebra::Vector3;
 use robot::{Arm, ArmModel, Baxter, JointVector};
 use std::path::{Path, PathBuf};
@@ -114,6 +111,10 @@ impl DemoLogger {
     }
 }
 
+/// Fields of demonstration files from before `demonstration_t` dropped its derivatives.
+const OLD_DERIVATIVE_KEYS: [&str; 4] =
+    ["linear_velocity", "angular_velocity", "linear_acceleration", "angular_acceleration"];
+
 /// Where demonstration `id` of `task` is persisted under the dataset directory `dir`.
 pub fn demo_file(dir: &Path, task: &str, id: i64) -> PathBuf {
     dir.join(task).join(format!("demo_{id}.json"))
@@ -134,7 +135,14 @@ pub fn load_all(dir: &Path, task: &str) -> Result<Vec<cdsp::Demonstration>, Node
         {
             let load = |problem: String| NodeError::Load { path: p.clone(), problem };
             let text = std::fs::read_to_string(&p).map_err(|e| load(e.to_string()))?;
-            let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| load(e.to_string()))?;
+            let mut v: serde_json::Value = serde_json::from_str(&text).map_err(|e| load(e.to_string()))?;
+            // Datasets written while demonstration_t carried derivatives: the trainer never used
+            // them (it differentiates the poses itself), so they are dropped, not refused.
+            if let Some(m) = v.as_object_mut() {
+                for k in OLD_DERIVATIVE_KEYS {
+                    m.remove(k);
+                }
+            }
             let d = <cdsp::Demonstration as lcmtypes::LcmMessage>::from_json(&v)
                 .map_err(|e| load(e.to_string()))?;
             out.push(d);
@@ -142,23 +150,6 @@ pub fn load_all(dir: &Path, task: &str) -> Result<Vec<cdsp::Demonstration>, Node
     }
     out.sort_by_key(|d| d.demo_id);
     Ok(out)
-}
-
-fn diff_filtered(t: &[f64], x: &[Vector3<f64>]) -> Vec<Vector3<f64>> {
-    let n = x.len();
-    let mut d = vec![Vector3::zeros(); n];
-    for i in 0..n.saturating_sub(1) {
-        d[i] = (x[i + 1] - x[i]) / (t[i + 1] - t[i]);
-    }
-    // The last sample is the goal at rest: zero (Remark 2 of the paper).
-    let mut out = vec![Vector3::zeros(); n];
-    for c in 0..3 {
-        let col: Vec<f64> = d.iter().map(|v| v[c]).collect();
-        for (i, v) in median3(&col).into_iter().enumerate() {
-            out[i][c] = v;
-        }
-    }
-    out
 }
 
 /// Turns recorded joint samples into a `demonstration_t` (see the module docs).
@@ -197,14 +188,6 @@ pub fn build_demonstration(
     let pos: Vec<Vector3<f64>> = poses.iter().map(|p| p.position).collect();
     let mut qs: Vec<Quat> = poses.iter().map(|p| Quat::from_nalgebra(&p.orientation)).collect();
     align_hemisphere(&mut qs);
-    let v = diff_filtered(&t, &pos);
-    let mut w = angular_velocity(&t, &qs);
-    {
-        let n = w.len();
-        w[n - 1] = Vector3::zeros();
-    }
-    let a = diff_filtered(&t, &v);
-    let wd = diff_filtered(&t, &w);
     let arr3 = |v: &Vector3<f64>| [v.x, v.y, v.z];
     let n = t.len();
     Ok(cdsp::Demonstration {
@@ -218,10 +201,6 @@ pub fn build_demonstration(
         t,
         position: pos.iter().map(arr3).collect(),
         orientation: qs.iter().map(|q| q.to_array()).collect(),
-        linear_velocity: v.iter().map(arr3).collect(),
-        angular_velocity: w.iter().map(arr3).collect(),
-        linear_acceleration: a.iter().map(arr3).collect(),
-        angular_acceleration: wd.iter().map(arr3).collect(),
         joint_angles: samples.iter().map(|(_, q)| q.to_vec()).collect(),
     })
 }
@@ -332,13 +311,25 @@ mod tests {
         assert_eq!(saved.len(), 1);
         let d = &saved[0];
         assert!(d.num_samples > 150);
-        assert_eq!(d.linear_velocity[d.num_samples as usize - 1], [0.0; 3]);
+        assert!(d.t.windows(2).all(|w| w[1] > w[0]) && d.t[0] == 0.0, "times from 0, increasing");
+        let n = d.num_samples as usize;
+        // The still end is trimmed to one sample after the hand stopped: the last two are close.
+        let step = (0..3).map(|i| (d.position[n - 1][i] - d.position[n - 2][i]).powi(2)).sum::<f64>().sqrt();
+        assert!(step < 5e-4, "last step {step} m");
         // A discarded demo leaves nothing behind; a STOP without START is an error.
         h.deliver(3_000_000, reg::DEMO_CONTROL.name(), &control(cdsp::DemoControl::START, 2));
         h.deliver(3_010_000, reg::DEMO_CONTROL.name(), &control(cdsp::DemoControl::DISCARD, 2));
         h.deliver(3_020_000, reg::DEMO_CONTROL.name(), &control(cdsp::DemoControl::STOP, 2));
         assert_eq!(h.stats().errors, 1);
         assert_eq!(load_all(dir.path(), "t").unwrap().len(), 1);
+        // A file of the older format (with derivatives) still loads.
+        let old = dir.path().join("t/demo_7.json");
+        let mut v = serde_json::to_value(d.to_json()).unwrap();
+        v["demo_id"] = 7.into();
+        v["linear_velocity"] = serde_json::json!([[0.0, 0.0, 0.0]]);
+        std::fs::write(&old, serde_json::to_vec(&v).unwrap()).unwrap();
+        assert_eq!(load_all(dir.path(), "t").unwrap().iter().map(|d| d.demo_id).collect::<Vec<_>>(), [1, 7]);
+        std::fs::remove_file(&old).unwrap();
         // A too-short demo is refused, and the saved one is still there.
         h.deliver(4_000_000, reg::DEMO_CONTROL.name(), &control(cdsp::DemoControl::START, 3));
         h.deliver(4_010_000, reg::JOINT_STATE.name(), &state(4_010_000, super::super::driver::NEUTRAL));

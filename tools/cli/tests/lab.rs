@@ -2,7 +2,9 @@
 //! session (one task, few demos and trials). Two runs with the same seed must write the same
 //! report (wall-clock fields aside) and the same sequence of messages on every channel of both
 //! session logs, lcm-logger's `session.lcmlog` and the lockstep recorder's
-//! `session.recorded.lcmlog` (payloads compared, not receive times). Needs
+//! `session.recorded.lcmlog` (payloads compared, not receive times). The second run is started
+//! from the first one's `--print-spec` output with `--spec`, so the spec path gives the same
+//! session as the flags. Needs
 //! `liblcm_queue_shim.so` in the target directory (`cargo test --workspace` builds it, and so
 //! does this package's dev-dependency on `lcm-queue-shim`). Ports: 7851, 7853 (and their ack ports 7852, 7854).
 
@@ -12,23 +14,15 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::Command;
 
-fn lab(out: &Path, port: u16) -> serde_json::Value {
+const REDUCED: [&str; 9] =
+    ["--tasks", "wire-insertion", "--demos", "3", "--trials", "2", "--seed", "1", "--record"];
+
+/// Runs `cdsp lab ARGS --port PORT --out OUT` and returns its report without the wall time.
+fn lab(args: &[&str], out: &Path, port: u16) -> serde_json::Value {
     let st = Command::new(env!("CARGO_BIN_EXE_cdsp"))
-        .args([
-            "lab",
-            "--tasks",
-            "wire-insertion",
-            "--demos",
-            "3",
-            "--trials",
-            "2",
-            "--seed",
-            "1",
-            "--record",
-            "--port",
-            &port.to_string(),
-            "--out",
-        ])
+        .arg("lab")
+        .args(args)
+        .args(["--port", &port.to_string(), "--out"])
         .arg(out)
         .status()
         .unwrap();
@@ -73,9 +67,40 @@ fn channels(out: &Path, log: &str) -> BTreeMap<String, Vec<Vec<u8>>> {
 fn reduced_lab_session_is_deterministic_and_succeeds() {
     let dir = tempfile::tempdir().unwrap();
     let (a, b) = (dir.path().join("a"), dir.path().join("b"));
-    let ra = lab(&a, 7851);
-    let rb = lab(&b, 7853);
-    assert_eq!(ra, rb, "same seed, same report");
+    let ra = lab(&REDUCED, &a, 7851);
+    let printed = Command::new(env!("CARGO_BIN_EXE_cdsp"))
+        .arg("lab")
+        .args(REDUCED)
+        .arg("--print-spec")
+        .output()
+        .unwrap();
+    assert!(printed.status.success());
+    let spec = dir.path().join("s.toml");
+    std::fs::write(&spec, &printed.stdout).unwrap();
+    let rb = lab(&["--spec", spec.to_str().unwrap()], &b, 7853);
+    assert_eq!(ra, rb, "same seed, same report (flags and spec)");
+    // The session ran from the spec it wrote, and every node said how it was set up.
+    let ran = std::fs::read_to_string(a.join("session.toml")).unwrap();
+    assert!(ran.contains("port = 7851") && ran.contains("demos = 3"), "{ran}");
+    let configs: BTreeMap<String, serde_json::Value> = EventLog::open(a.join("session.lcmlog"))
+        .unwrap()
+        .read_all()
+        .unwrap()
+        .into_iter()
+        .filter(|e| e.channel.starts_with("CONFIG_"))
+        .map(|e| {
+            let c = lcmtypes::cdsp::NodeConfig::decode(&e.data).unwrap();
+            (c.node.clone(), serde_json::json!({"seed": c.seed, "settings": serde_json::from_str::<serde_json::Value>(&c.settings).unwrap()}))
+        })
+        .collect();
+    assert_eq!(
+        configs.keys().map(String::as_str).collect::<Vec<_>>(),
+        ["baxter_driver", "demo_logger", "demonstrator", "pose_generator", "session_recorder", "trainer"]
+    );
+    assert_eq!(configs["trainer"]["seed"], 1002);
+    assert_eq!(configs["demonstrator"]["seed"], 1);
+    assert_eq!(configs["demonstrator"]["settings"]["demos_per_task"], 3);
+    assert_eq!(configs["trainer"]["settings"]["models"], a.join("models").display().to_string());
     let t = &ra["tasks"][0];
     assert_eq!(t["trials"], 2);
     assert_eq!(t["successes"], 2, "{t}");
@@ -126,6 +151,64 @@ fn reduced_lab_session_is_deterministic_and_succeeds() {
     ] {
         assert!(a.join(f).exists(), "{f} not written");
     }
+}
+
+/// `cdsp lab --spec FILE` with FILE holding `text`: the exit status and stderr.
+fn with_spec(text: &str) -> (bool, String) {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = dir.path().join("bad.toml");
+    std::fs::write(&spec, text).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_cdsp"))
+        .args(["lab", "--spec"])
+        .arg(&spec)
+        .args(["--out"])
+        .arg(dir.path().join("out"))
+        .output()
+        .unwrap();
+    (out.status.success(), String::from_utf8_lossy(&out.stderr).into_owned())
+}
+
+#[test]
+fn lab_refuses_a_bad_spec_naming_the_key() {
+    let (ok, err) = with_spec(
+        "seed = 1
+trails = 5
+",
+    );
+    assert!(!ok && err.contains("bad.toml: key `trails`: unknown field `trails`"), "{err}");
+    let (ok, err) = with_spec(
+        "[nodes.trainer.settings]
+models = 3
+",
+    );
+    assert!(!ok && err.contains("key `nodes.trainer.settings.models`: invalid type: integer `3`"), "{err}");
+    let (ok, err) = with_spec(
+        "tasks = [\"wire-insertion\", \"juggling\"]
+",
+    );
+    assert!(
+        !ok && err.contains("key `tasks[1]`: unknown task \"juggling\"; tasks are: wire-insertion"),
+        "{err}"
+    );
+    let (ok, err) = with_spec("this is not toml");
+    assert!(!ok && err.contains("bad.toml"), "{err}");
+}
+
+#[test]
+fn print_spec_prints_the_default_session_edited_by_the_flags() {
+    let out = Command::new(env!("CARGO_BIN_EXE_cdsp")).args(["lab", "--print-spec"]).output().unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    let default = nodes::lab::spec::SessionSpec::from_toml(&text, "printed").unwrap();
+    assert_eq!(default, nodes::lab::spec::SessionSpec::default());
+    let out = Command::new(env!("CARGO_BIN_EXE_cdsp"))
+        .args(["lab", "--print-spec", "--seed", "4", "--trials", "7", "--push-at", "1.5", "--realtime"])
+        .output()
+        .unwrap();
+    let s =
+        nodes::lab::spec::SessionSpec::from_toml(&String::from_utf8(out.stdout).unwrap(), "edited").unwrap();
+    assert_eq!((s.seed, s.trials, s.mode), (4, 7, nodes::lab::spec::RunMode::Realtime));
+    assert_eq!(s.nodes.demonstrator.settings.push.unwrap().at_s, 1.5);
 }
 
 #[test]

@@ -1,10 +1,17 @@
 // Shared by every node binary (included with #[path]): the common command-line options.
 
+use nodes::lab::registry::LabNode;
+use nodes::lab::spec::SessionSpec;
+use nodes::runtime::Node;
 use nodes::shell::{Mode, ShellOptions};
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct Common {
+    /// Take the node's settings, seed, URL and executor from this session spec (what `cdsp lab`
+    /// does: see `cdsp lab --print-spec`); the node's other options are then not used.
+    #[arg(long)]
+    pub spec: Option<PathBuf>,
     /// LCM URL, e.g. udpm://239.255.76.67:7667?ttl=1 on a lab LAN (default: $LCM_DEFAULT_URL,
     /// else LCM's default).
     #[arg(long, env = "LCM_DEFAULT_URL", default_value = "")]
@@ -47,6 +54,20 @@ impl Common {
             ..ShellOptions::default()
         }
     }
+}
+
+/// If `--spec` was given: builds `node` from the spec with `build` and runs it as the spec says,
+/// returning `Some` when done; `None` without `--spec` (the caller uses its flags).
+pub fn run_from_spec<N: Node>(
+    common: &Common,
+    node: LabNode,
+    build: impl FnOnce(&SessionSpec) -> Result<N, nodes::NodeError>,
+) -> anyhow::Result<Option<()>> {
+    let Some(path) = &common.spec else { return Ok(None) };
+    let spec = SessionSpec::load(path)?;
+    let opts = spec.shell_options(node)?;
+    nodes::shell::run(build(&spec)?, &opts)?;
+    Ok(Some(()))
 }
 
 pub fn init_logging() {

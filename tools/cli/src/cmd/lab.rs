@@ -16,10 +16,17 @@
 //! for it every tick). Afterwards it writes `DIR/report.json`, `DIR/report.md` and, per task,
 //! `DIR/plots/<task>_3d.svg` (demonstrations against reproductions, the paper's Fig. 10) and
 //! `DIR/plots/<task>_quaternion.svg` (Fig. 11). Node logs go to `DIR/logs/<node>.log`.
+//!
+//! A session is a spec (`nodes::lab::spec`): `--print-spec` prints the default one (what
+//! `tools/lab` runs), `--spec FILE` runs another, and every other flag edits the spec it runs.
+//! `cdsp lab` writes the spec it ran, with its port, to `DIR/session.toml` and starts every node
+//! binary with `--spec DIR/session.toml`, so the nodes take their settings and seeds from it.
 
 use anyhow::{bail, Context as _};
 use lcmtypes::{cdsp, LcmMessage};
 use nodes::lab::demonstrator::{summarize, TaskReport};
+use nodes::lab::registry::{self, LabNode};
+use nodes::lab::spec::{self, GoalChangeSpec, PushSpec, RunMode, SessionSpec};
 use nodes::lcm::Lcm;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -28,21 +35,28 @@ use std::time::{Duration, Instant};
 
 #[derive(clap::Args)]
 pub struct LabArgs {
-    /// Tasks to run (wire-insertion, block-assembly, pouring).
-    #[arg(long, value_delimiter = ',', default_value = "wire-insertion,block-assembly,pouring")]
-    pub tasks: Vec<String>,
-    /// Trials per task (the paper: 50).
-    #[arg(long, default_value_t = 50)]
-    pub trials: u32,
-    /// Demonstrations per task (the paper: 6).
-    #[arg(long, default_value_t = 6)]
-    pub demos: u32,
-    /// Seed of every random choice.
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
-    /// Output directory.
-    #[arg(long, default_value = "out/lab")]
-    pub out: PathBuf,
+    /// Run the session this spec describes (TOML, see --print-spec); the flags below edit it.
+    #[arg(long)]
+    pub spec: Option<PathBuf>,
+    /// Print the spec that would run (the default one, or --spec FILE, with the flags applied)
+    /// and exit.
+    #[arg(long)]
+    pub print_spec: bool,
+    /// Tasks to run [spec default: wire-insertion,block-assembly,pouring].
+    #[arg(long, value_delimiter = ',')]
+    pub tasks: Option<Vec<String>>,
+    /// Trials per task [spec default: 50, as the paper].
+    #[arg(long)]
+    pub trials: Option<usize>,
+    /// Demonstrations per task [spec default: 6, as the paper].
+    #[arg(long)]
+    pub demos: Option<usize>,
+    /// Seed of every random choice [spec default: 1].
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Output directory [spec default: out/lab].
+    #[arg(long)]
+    pub out: Option<PathBuf>,
     /// Run every node live against the wall clock instead of lockstep simulated time.
     #[arg(long)]
     pub realtime: bool,
@@ -61,7 +75,48 @@ pub struct LabArgs {
     pub record: bool,
 }
 
-const FOLLOWERS: [&str; 4] = ["demo_logger", "trainer", "pose_generator", "demonstrator"];
+impl LabArgs {
+    /// The spec to run: `--spec FILE` or the default, edited by the flags, checked.
+    pub fn spec(&self) -> anyhow::Result<SessionSpec> {
+        let (mut s, origin) = match &self.spec {
+            Some(p) => (SessionSpec::load(p)?, p.display().to_string()),
+            None => (SessionSpec::default(), "cdsp lab".to_string()),
+        };
+        if let Some(t) = &self.tasks {
+            s.tasks = t.clone();
+        }
+        if let Some(n) = self.trials {
+            s.trials = n;
+        }
+        if let Some(n) = self.demos {
+            s.demos = n;
+        }
+        if let Some(n) = self.seed {
+            s.seed = n;
+        }
+        if let Some(o) = &self.out {
+            s.out = o.clone();
+        }
+        if self.realtime {
+            s.mode = RunMode::Realtime;
+        }
+        if let Some(p) = self.port {
+            s.lcm.port = Some(p);
+        }
+        let dem = &mut s.nodes.demonstrator.settings;
+        if let Some(t) = self.push_at {
+            dem.push = Some(PushSpec { at_s: t, displacement: spec::push_displacement() });
+        }
+        if let Some(t) = self.goal_change_at {
+            dem.goal_change = Some(GoalChangeSpec { at_s: t, offset: spec::goal_offset() });
+        }
+        if self.record {
+            s.record = true;
+        }
+        s.check(&origin)?;
+        Ok(s)
+    }
+}
 
 struct Proc {
     name: String,
@@ -106,40 +161,44 @@ fn spawn(bin_dir: &Path, name: &str, args: &[String], logs: &Path) -> anyhow::Re
 }
 
 pub fn run(a: LabArgs) -> anyhow::Result<()> {
-    for t in &a.tasks {
-        if nodes::lab::tasks::by_name(t).is_none() {
-            bail!("unknown task {t:?}; tasks are: {}", nodes::lab::tasks::names());
-        }
+    let mut spec = a.spec()?;
+    if a.print_spec {
+        print!("{}", spec.to_toml());
+        return Ok(());
     }
-    if a.trials == 0 || a.demos < 2 {
-        bail!("--trials must be at least 1 and --demos at least 2 (got {} and {})", a.trials, a.demos);
-    }
+    let realtime = spec.mode == RunMode::Realtime;
     let wall0 = Instant::now();
     let exe = std::env::current_exe().context("locating the cdsp binary")?;
     let bin_dir = exe.parent().context("cdsp has no parent directory")?.to_path_buf();
-    let out = a.out.clone();
+    let out = spec.out.clone();
     let logs = out.join("logs");
     for d in [&out, &logs] {
         std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
     }
     // A fresh session: old demos/models/results would be mixed in.
-    for d in ["demos", "models", "plots"] {
-        let _ = std::fs::remove_dir_all(out.join(d));
+    let session = spec.session_config();
+    let results = session.report.clone().context("the demonstrator writes no results")?;
+    let demos_dir = spec.demo_logger_config().dataset;
+    let models_dir = spec.trainer_config().models;
+    for d in [demos_dir.clone(), models_dir.clone(), Some(out.join("plots"))].into_iter().flatten() {
+        let _ = std::fs::remove_dir_all(d);
     }
-    let results = out.join("trials.json");
-    let _ = std::fs::remove_file(&results);
-    let status_file = logs.join("demonstrator.status");
-    let _ = std::fs::remove_file(&status_file);
-    let _ = std::fs::remove_file(out.join("session.recorded.lcmlog"));
-    let port = a.port.unwrap_or(20_000 + (std::process::id() % 20_000) as u16);
-    let url = format!("udpm://239.255.76.67:{port}?ttl=0&recv_buf_size=4194304");
+    let status_file = spec.status_file();
+    for f in [&results, &status_file, &spec.recorder_out()] {
+        let _ = std::fs::remove_file(f);
+    }
+    let port = spec.lcm.port.unwrap_or(20_000 + (std::process::id() % 20_000) as u16);
+    spec.lcm.port = Some(port);
+    let url = spec.url()?;
+    let spec_file = out.join("session.toml");
+    std::fs::write(&spec_file, spec.to_toml()).with_context(|| format!("writing {}", spec_file.display()))?;
     eprintln!(
         "cdsp lab: tasks {:?}, {} demos and {} trials each, seed {}, {} on {url}",
-        a.tasks,
-        a.demos,
-        a.trials,
-        a.seed,
-        if a.realtime { "live (wall clock)" } else { "lockstep simulated time" }
+        spec.tasks,
+        spec.demos,
+        spec.trials,
+        spec.seed,
+        if realtime { "live (wall clock)" } else { "lockstep simulated time" }
     );
 
     // 1. The logger first, and wait until it records. lcm-logger 1.3.1 keeps LCM's default
@@ -153,90 +212,40 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
         .context("starting lcm-logger (apt-get install liblcm-bin; tools/lab installs it)")?;
     let mut logger = Proc { name: "lcm-logger".into(), child: logger };
     let lcm = Arc::new(Lcm::new(&url)?);
+    let probe = cdsp::Heartbeat {
+        node: "cdsp_lab".into(),
+        status: "probing lcm-logger".into(),
+        ..Default::default()
+    };
+    let probe = registry::LAB_LOGGER_PROBE.encode(&probe)?;
     let t = Instant::now();
     while std::fs::metadata(&log_path).map(|m| m.len() == 0).unwrap_or(true) {
-        lcm.publish("LAB_LOGGER_PROBE", b"probe")?;
+        lcm.publish(registry::LAB_LOGGER_PROBE.name(), &probe)?;
         std::thread::sleep(Duration::from_millis(50));
         if t.elapsed() > Duration::from_secs(15) {
             bail!("lcm-logger recorded nothing within 15 s on {url}: is multicast routable? (ip route add 224.0.0.0/4 dev lo)");
         }
     }
 
-    // 2. The nodes.
-    let s = |x: u64| (a.seed.wrapping_mul(1000) + x).to_string();
-    let mut common = vec!["--lcm-url".to_string(), url.clone()];
-    if !a.realtime {
-        common.push("--lockstep".into());
+    // 2. The nodes, each with the spec; the driver (the lockstep master) last.
+    let args = ["--spec".to_string(), spec_file.display().to_string()];
+    let mut procs = Vec::new();
+    let mut driver = None;
+    for node in spec.nodes() {
+        let p = spawn(&bin_dir, node.name(), &args, &logs)?;
+        if node == LabNode::BaxterDriver {
+            driver = Some(p);
+        } else {
+            procs.push(p);
+        }
     }
-    let with = |extra: &[String], seed: String| {
-        let mut v = common.clone();
-        v.extend(["--seed".to_string(), seed]);
-        v.extend(extra.iter().cloned());
-        v
-    };
-    let tasks = a.tasks.join(",");
-    let mut procs = vec![
-        spawn(
-            &bin_dir,
-            "demo_logger",
-            &with(&["--dataset".into(), out.join("demos").display().to_string()], s(1)),
-            &logs,
-        )?,
-        spawn(
-            &bin_dir,
-            "trainer",
-            &with(&["--models".into(), out.join("models").display().to_string()], s(2)),
-            &logs,
-        )?,
-        spawn(&bin_dir, "pose_generator", &with(&[], s(3)), &logs)?,
-    ];
-    if a.record {
-        procs.push(spawn(
-            &bin_dir,
-            "session_recorder",
-            &with(&["--out".into(), out.join("session.recorded.lcmlog").display().to_string()], s(4)),
-            &logs,
-        )?);
-    }
-    let mut dem_args = vec![
-        "--tasks".into(),
-        tasks,
-        "--demos".into(),
-        a.demos.to_string(),
-        "--trials".into(),
-        a.trials.to_string(),
-        "--results".into(),
-        results.display().to_string(),
-    ];
-    if let Some(p) = a.push_at {
-        dem_args.extend(["--push-at".into(), p.to_string()]);
-    }
-    if let Some(g) = a.goal_change_at {
-        dem_args.extend(["--goal-change-at".into(), g.to_string()]);
-    }
-    // The demonstrator's seed is the session seed itself (it is recorded in the report).
-    let mut dem_with = common.clone();
-    dem_with.extend(["--seed".to_string(), a.seed.to_string()]);
-    if !a.realtime {
-        dem_with.extend(["--status-file".to_string(), status_file.display().to_string()]);
-    }
-    dem_with.extend(dem_args);
-    procs.push(spawn(&bin_dir, "demonstrator", &dem_with, &logs)?);
-    let mut followers: Vec<&str> = FOLLOWERS.to_vec();
-    if a.record {
-        followers.push("session_recorder");
-    }
-    let mut drv_args = vec!["--followers".to_string(), followers.join(",")];
-    if a.realtime {
-        drv_args.clear();
-    }
-    let mut driver = spawn(&bin_dir, "baxter_driver", &with(&drv_args, s(0)), &logs)?;
+    let mut driver = driver.context("the spec has no driver")?;
 
     // 3. Watch the demonstrator's heartbeat while the session runs. In lockstep it is read from
     // the status file the demonstrator keeps: joining the session URL would make this process one
     // more socket that every datagram of the session wakes.
     let status = Arc::new(Mutex::new(String::from("starting")));
-    if a.realtime {
+    if realtime {
         let st = status.clone();
         lcm.subscribe("HEARTBEAT_DEMONSTRATOR", move |m| {
             if let Ok(h) = cdsp::Heartbeat::decode(&m.data) {
@@ -247,7 +256,7 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
     let bar = indicatif::ProgressBar::new_spinner();
     bar.enable_steady_tick(Duration::from_millis(200));
     let driver_status = loop {
-        if a.realtime {
+        if realtime {
             lcm.handle_timeout(Duration::from_millis(100))?;
         } else {
             std::thread::sleep(Duration::from_millis(100));
@@ -280,7 +289,7 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
     let end = Instant::now() + Duration::from_secs(10);
     while procs.iter_mut().any(|p| matches!(p.child.try_wait(), Ok(None)))
         && Instant::now() < end
-        && !a.realtime
+        && !realtime
     {
         std::thread::sleep(Duration::from_millis(50));
     }
@@ -307,15 +316,16 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
         .collect::<anyhow::Result<_>>()?;
     let wall = wall0.elapsed().as_secs_f64();
     let report = serde_json::json!({
-        "seed": a.seed,
-        "mode": if a.realtime { "realtime" } else { "lockstep" },
+        "seed": spec.seed,
+        "mode": if realtime { "realtime" } else { "lockstep" },
         "tasks": reports.iter().map(summarize).collect::<Vec<_>>(),
         "wall_seconds": wall,
     });
     std::fs::write(out.join("report.json"), serde_json::to_string_pretty(&report)?)?;
-    let md = report_md(&report, &a);
+    let md = report_md(&report, &spec);
     std::fs::write(out.join("report.md"), &md)?;
-    if let Err(e) = super::lab_plots::plot_all(&out, &a.tasks) {
+    let (demos_dir, models_dir) = (demos_dir.unwrap_or_default(), models_dir.unwrap_or_default());
+    if let Err(e) = super::lab_plots::plot_all(&out.join("plots"), &models_dir, &demos_dir, &spec.tasks) {
         eprintln!("warning: plots not written: {e:#}");
     }
     println!("{md}");
@@ -358,7 +368,7 @@ fn task_report_from_json(v: &serde_json::Value) -> anyhow::Result<TaskReport> {
     })
 }
 
-fn report_md(r: &serde_json::Value, a: &LabArgs) -> String {
+fn report_md(r: &serde_json::Value, a: &SessionSpec) -> String {
     let paper = |name: &str| match name {
         "wire-insertion" => "42/50",
         "block-assembly" => "44/50",
@@ -375,7 +385,7 @@ fn report_md(r: &serde_json::Value, a: &LabArgs) -> String {
         a.demos,
         a.trials,
         a.seed,
-        if a.realtime { " --realtime" } else { "" },
+        if a.mode == RunMode::Realtime { " --realtime" } else { "" },
         r["mode"].as_str().unwrap_or(""),
         r["wall_seconds"].as_f64().unwrap_or(0.0)
     );

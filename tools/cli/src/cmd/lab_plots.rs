@@ -7,19 +7,18 @@ use learner::quat::Quat;
 use plotters::prelude::*;
 use std::path::Path;
 
-/// Writes `DIR/plots/<task>_3d.svg` and `DIR/plots/<task>_quaternion.svg` for every task that
-/// has a model and demonstrations in `DIR`.
-pub fn plot_all(dir: &Path, tasks: &[String]) -> anyhow::Result<()> {
-    let plots = dir.join("plots");
-    std::fs::create_dir_all(&plots)?;
+/// Writes `PLOTS/<task>_3d.svg` and `PLOTS/<task>_quaternion.svg` for every task that has a
+/// model in `models` (`<task>.json`) and demonstrations in `demos` (`<task>/demo_<id>.json`).
+pub fn plot_all(plots: &Path, models: &Path, demos: &Path, tasks: &[String]) -> anyhow::Result<()> {
+    std::fs::create_dir_all(plots)?;
     for task in tasks {
-        let model_path = dir.join("models").join(format!("{task}.json"));
+        let model_path = models.join(format!("{task}.json"));
         if !model_path.exists() {
             continue;
         }
         let model =
             PoseModel::load(&model_path).with_context(|| format!("loading {}", model_path.display()))?;
-        let demos = nodes::lab::demo_logger::load_all(&dir.join("demos"), task)?;
+        let demos = nodes::lab::demo_logger::load_all(demos, task)?;
         let goal = model.goal();
         let mut pairs = Vec::new();
         for d in &demos {
