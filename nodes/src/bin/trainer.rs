@@ -4,6 +4,8 @@
 mod common;
 
 use clap::Parser;
+use nodes::lab::registry::LabNode;
+use nodes::lab::trainer::{Trainer, TrainerConfig};
 use nodes::shell::Mode;
 use std::path::PathBuf;
 
@@ -12,9 +14,9 @@ use std::path::PathBuf;
 struct Args {
     #[command(flatten)]
     common: common::Common,
-    /// Where models are written (DIR/<task>.json).
+    /// Where models are written (DIR/<task>.json); needed without --spec.
     #[arg(long)]
-    models: PathBuf,
+    models: Option<PathBuf>,
     /// Also load the demonstrations already persisted in this dataset directory, for these tasks.
     #[arg(long)]
     dataset: Option<PathBuf>,
@@ -25,13 +27,14 @@ struct Args {
 fn main() -> anyhow::Result<()> {
     common::init_logging();
     let a = Args::parse();
-    let mut demos = Vec::new();
-    if let Some(d) = &a.dataset {
-        for t in &a.tasks {
-            demos.extend(nodes::lab::demo_logger::load_all(d, t).map_err(anyhow::Error::msg)?);
-        }
+    if common::run_from_spec(&a.common, LabNode::Trainer, |s| Trainer::from_config(s.trainer_config()))?
+        .is_some()
+    {
+        return Ok(());
     }
-    let node = nodes::lab::trainer::Trainer::new(Some(a.models), demos);
-    nodes::shell::run(node, &a.common.shell(Mode::Follower)).map_err(anyhow::Error::msg)?;
+    let Some(models) = a.models else { anyhow::bail!("--models DIR is needed (or --spec FILE)") };
+    let cfg = TrainerConfig { models: Some(models), dataset: a.dataset, tasks: a.tasks };
+    let node = Trainer::from_config(cfg)?;
+    nodes::shell::run(node, &a.common.shell(Mode::Follower))?;
     Ok(())
 }
