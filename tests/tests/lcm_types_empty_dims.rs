@@ -31,10 +31,6 @@ fn demonstration_without_joints() -> Demonstration {
         t: vec![0.0, 0.01, 0.02],
         position: vec![[0.5, 0.1, 0.2], [0.51, 0.1, 0.2], [0.52, 0.1, 0.2]],
         orientation: vec![[1.0, 0.0, 0.0, 0.0]; 3],
-        linear_velocity: vec![[1.0, 0.0, 0.0]; 3],
-        angular_velocity: vec![[0.0; 3]; 3],
-        linear_acceleration: vec![[0.0; 3]; 3],
-        angular_acceleration: vec![[0.0; 3]; 3],
         joint_angles: vec![vec![]; 3],
     }
 }

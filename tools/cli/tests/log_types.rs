@@ -156,10 +156,6 @@ fn undecodable_and_truncated_events_are_listed_with_their_error() {
         t: vec![0.0; 3],
         position: vec![[0.0; 3]; 3],
         orientation: vec![[1.0, 0.0, 0.0, 0.0]; 3],
-        linear_velocity: vec![[0.0; 3]; 3],
-        angular_velocity: vec![[0.0; 3]; 3],
-        linear_acceleration: vec![[0.0; 3]; 3],
-        angular_acceleration: vec![[0.0; 3]; 3],
         joint_angles: vec![vec![]; 3],
         ..Default::default()
     };

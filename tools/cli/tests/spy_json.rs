@@ -58,7 +58,7 @@ fn heartbeat(node: &str, i: usize, period_us: i64) -> cdsp::Heartbeat {
 }
 
 fn demonstration(i: usize) -> cdsp::Demonstration {
-    let n = 1000;
+    let n = 2000;
     cdsp::Demonstration {
         utime: i as i64,
         task: "pouring".into(),
@@ -70,10 +70,6 @@ fn demonstration(i: usize) -> cdsp::Demonstration {
         t: (0..n).map(|k| k as f64 * 0.01).collect(),
         position: (0..n).map(|k| [k as f64, 1.0, 2.0]).collect(),
         orientation: vec![[1.0, 0.0, 0.0, 0.0]; n],
-        linear_velocity: vec![[0.0; 3]; n],
-        angular_velocity: vec![[0.0; 3]; n],
-        linear_acceleration: vec![[0.0; 3]; n],
-        angular_acceleration: vec![[0.0; 3]; n],
         joint_angles: (0..n).map(|k| (0..7).map(|j| (k * j) as f64 * 1e-3).collect()).collect(),
     }
 }
