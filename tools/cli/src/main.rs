@@ -33,6 +33,8 @@ enum Command {
     Robot(cmd::robot::RobotCommand),
     /// The main job: the paper's Baxter tasks end to end on the emulated arm.
     Lab(cmd::lab::LabArgs),
+    /// LCM preflight: multicast route, TTL, receive buffers, self-test, other traffic, clocks.
+    Doctor(cmd::doctor::DoctorArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -55,5 +57,14 @@ fn main() -> anyhow::Result<()> {
         Command::Rollout(a) => cmd::train::run_rollout(a),
         Command::Robot(c) => cmd::robot::run(c),
         Command::Lab(a) => cmd::lab::run(a),
+        // 0: every check passes, 1: one fails, 2: the command itself failed (a bad URL).
+        Command::Doctor(a) => match cmd::doctor::run(a) {
+            Ok(true) => Ok(()),
+            Ok(false) => std::process::exit(1),
+            Err(e) => {
+                eprintln!("Error: {e:#}");
+                std::process::exit(2)
+            }
+        },
     }
 }
