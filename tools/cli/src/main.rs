@@ -35,6 +35,9 @@ enum Command {
     Lab(cmd::lab::LabArgs),
     /// LCM preflight: multicast route, TTL, receive buffers, self-test, other traffic, clocks.
     Doctor(cmd::doctor::DoctorArgs),
+    /// Emulated lab hosts: network namespaces on one bridge, optionally lossy.
+    #[command(subcommand)]
+    Netns(cmd::netns_cmd::NetnsCommand),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -57,6 +60,10 @@ fn main() -> anyhow::Result<()> {
         Command::Rollout(a) => cmd::train::run_rollout(a),
         Command::Robot(c) => cmd::robot::run(c),
         Command::Lab(a) => cmd::lab::run(a),
+        Command::Netns(c) => cmd::netns_cmd::run(c).or_else(|e| {
+            eprintln!("Error: {e:#}");
+            std::process::exit(1)
+        }),
         // 0: every check passes, 1: one fails, 2: the command itself failed (a bad URL).
         Command::Doctor(a) => match cmd::doctor::run(a) {
             Ok(true) => Ok(()),

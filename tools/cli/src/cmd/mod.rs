@@ -15,6 +15,8 @@ pub mod log_filter;
 pub mod log_read;
 pub mod log_slice;
 pub mod logdiff;
+pub mod netns;
+pub mod netns_cmd;
 pub mod robot;
 pub mod train;
 pub mod udpm;
