@@ -6,7 +6,8 @@
 //! of stopping the listing. `cdsp log info FILE` summarises channels, types and the time span.
 //! `cat` selects with `--channel REGEX`, `--from`/`--to`, `--trial N` ([`super::log_filter`]);
 //! `cdsp log slice` writes such a selection as a new log ([`super::log_slice`]) and
-//! `cdsp log diff A B` compares two logs ([`super::log_diff`]). Every one of them reads through
+//! `cdsp log diff A B` compares two logs ([`super::log_diff`]), `cdsp log merge` puts the logs of
+//! several hosts on one timeline ([`super::log_merge`]). Every one of them reads through
 //! [`super::log_read`], so a file that is not a complete log is an error naming the byte offset
 //! where it stops making sense (exit status 2); `--lenient` reads what it can and warns.
 
@@ -41,6 +42,8 @@ pub enum LogCommand {
     Diff(super::log_diff::DiffArgs),
     /// Write a selection of a log (a trial, a time window, channels) as a new log.
     Slice(super::log_slice::SliceArgs),
+    /// Merge the logs of several hosts onto one timeline (clock offsets from heartbeats).
+    Merge(super::log_merge::MergeArgs),
 }
 
 /// One event as a JSON line; undecodable payloads are marked, never fatal.
@@ -73,6 +76,7 @@ pub fn run(cmd: LogCommand) -> anyhow::Result<()> {
         }
         LogCommand::Diff(a) => super::log_diff::run(a),
         LogCommand::Slice(a) => super::log_slice::run(a),
+        LogCommand::Merge(a) => super::log_merge::run(a),
         LogCommand::Info { file, lenient } => {
             let mut log = LogReader::open(&file, lenient)?;
             let mut per: BTreeMap<String, (u64, u64, BTreeMap<String, u64>)> = BTreeMap::new();

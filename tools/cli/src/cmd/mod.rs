@@ -12,6 +12,7 @@ pub mod lcm;
 pub mod log;
 pub mod log_diff;
 pub mod log_filter;
+pub mod log_merge;
 pub mod log_read;
 pub mod log_slice;
 pub mod logdiff;

@@ -1,0 +1,96 @@
+//! Shared by the tests that build emulated hosts with `cdsp netns up` and run Python `lcm`
+//! (the workspace's `.venv`) inside them.
+
+#![allow(dead_code)] // each test file uses a part
+
+use std::io::{BufRead, BufReader};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+
+pub fn cdsp() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_cdsp"))
+}
+
+pub fn prefix(tag: &str) -> String {
+    format!("cdspt-n{}{tag}", std::process::id())
+}
+
+pub fn namespaces(prefix: &str) -> Vec<String> {
+    let out = Command::new("ip").args(["netns", "list"]).output().unwrap();
+    let mut v: Vec<String> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| l.split_whitespace().next())
+        .filter(|n| n.starts_with(&format!("{prefix}-")))
+        .map(String::from)
+        .collect();
+    v.sort();
+    v
+}
+
+/// A running `cdsp netns up`; interrupted (and its names cleaned) on drop.
+pub struct Up {
+    pub child: Child,
+    pub prefix: String,
+    pub printed: Vec<String>,
+}
+
+pub fn up(prefix: &str, extra: &[&str]) -> Result<Up, String> {
+    let mut child = cdsp()
+        .args(["netns", "up", "--name", prefix])
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut printed = Vec::new();
+    for line in BufReader::new(child.stdout.take().unwrap()).lines() {
+        let line = line.unwrap();
+        let ready = line.starts_with("ready:");
+        printed.push(line);
+        if ready {
+            return Ok(Up { child, prefix: prefix.into(), printed });
+        }
+    }
+    let out = child.wait_with_output().unwrap();
+    Err(format!("{}{}", printed.join("\n"), String::from_utf8_lossy(&out.stderr)))
+}
+
+impl Up {
+    pub fn signal(&self, sig: i32) {
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe { libc::kill(self.child.id() as i32, sig) };
+    }
+
+    /// SIGINT, then what it printed on stderr.
+    pub fn stop(mut self) -> String {
+        self.signal(libc::SIGINT);
+        let st = self.child.wait().unwrap();
+        let mut err = String::new();
+        std::io::Read::read_to_string(self.child.stderr.as_mut().unwrap(), &mut err).unwrap();
+        assert!(st.success(), "cdsp netns up after SIGINT: {st}: {err}");
+        err
+    }
+}
+
+impl Drop for Up {
+    fn drop(&mut self) {
+        if self.child.try_wait().ok().flatten().is_none() {
+            self.signal(libc::SIGINT);
+            let _ = self.child.wait();
+        }
+        let _ = cdsp().args(["netns", "down", "--name", &self.prefix]).output();
+    }
+}
+
+pub fn python() -> PathBuf {
+    let py = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../.venv/bin/python");
+    assert!(py.exists(), "{} is missing (tools/setup.sh makes the .venv with lcm)", py.display());
+    py
+}
+
+/// `python -c script args…` inside namespace `ns`.
+pub fn in_ns(ns: &str, script: &str, args: &[&str]) -> Command {
+    let mut c = Command::new("ip");
+    c.args(["netns", "exec", ns]).arg(python()).args(["-c", script]).args(args);
+    c
+}
