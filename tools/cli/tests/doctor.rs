@@ -2,8 +2,12 @@
 //! fails the route check, and the command it prints makes it pass; a second session publishing
 //! on the same group and port (Python `lcm` from the workspace's `.venv`, real `heartbeat_t`
 //! messages) is reported with its channels and clock; the receive-buffer check reads the real
-//! `net.core.rmem_max`. Needs root and iproute2 (as CI has); namespaces are named `cdspt-doc-*`
-//! and removed on drop. Ports: 7881-7883.
+//! `net.core.rmem_max`; doctors on two emulated hosts (`cdsp netns up`) tell both directions
+//! apart and judge the TTL and clock against a peer on the other host. Needs root and iproute2
+//! (as CI has); namespaces are named `cdspt-doc-*` / `cdspt-n*` and removed on drop. Ports:
+//! 7881-7883, 7889.
+
+mod common;
 
 use lcmtypes::{cdsp, LcmMessage};
 use serde_json::Value;
@@ -17,7 +21,7 @@ struct Netns(String);
 impl Netns {
     fn new(tag: &str) -> Self {
         let name = format!("cdspt-doc-{}-{tag}", std::process::id());
-        let _ = Command::new("ip").args(["netns", "del", &name]).status();
+        let _ = Command::new("ip").args(["netns", "del", &name]).stderr(Stdio::null()).status();
         ip(&["netns", "add", &name]);
         ip(&["-n", &name, "link", "set", "lo", "up"]);
         Netns(name)
@@ -201,4 +205,80 @@ fn the_receive_buffer_check_reads_the_real_sysctl() {
         found.contains(&format!("net.core.rmem_max is {max}")) && found.contains(&format!("got {max}")),
         "{v}"
     );
+}
+
+/// `cdsp doctor --json` in each namespace at once.
+fn doctors(runs: &[(&str, &[&str])]) -> Vec<(i32, Value)> {
+    let children: Vec<Child> = runs
+        .iter()
+        .map(|(ns, args)| {
+            Command::new("ip")
+                .args(["netns", "exec", ns, env!("CARGO_BIN_EXE_cdsp"), "doctor", "--json"])
+                .args(*args)
+                .stdout(Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    children
+        .into_iter()
+        .map(|c| {
+            let out = c.wait_with_output().unwrap();
+            (out.status.code().unwrap(), serde_json::from_slice(&out.stdout).unwrap())
+        })
+        .collect()
+}
+
+#[test]
+fn doctors_on_two_hosts_see_both_directions_and_judge_ttl_and_clock_against_the_peer() {
+    let p = common::prefix("dr");
+    let topo = common::up(&p, &["--hosts", "2"]).unwrap();
+    let (h1, h2) = (format!("{p}-h1"), format!("{p}-h2"));
+    let lan = format!("udpm://239.255.76.67:7889?ttl=1&recv_buf_size={}", rmem_max());
+    let args: &[&str] = &["--lcm-url", &lan, "--listen", "2"];
+    let r = doctors(&[(&h1, args), (&h2, args)]);
+    for ((code, v), peer) in r.iter().zip(["10.76.0.2", "10.76.0.1"]) {
+        assert_eq!(*code, 0, "{v}");
+        assert_eq!(check(v, "reach")["found"], format!("both directions work with {peer}"), "{v}");
+        assert_eq!(check(v, "ttl")["status"], "ok", "{v}");
+        assert!(
+            check(v, "ttl")["found"].as_str().unwrap().contains(&format!("peers heard from {peer}")),
+            "{v}"
+        );
+        let traffic = check(v, "traffic");
+        assert_eq!(traffic["status"], "ok", "another doctor is not another session: {v}");
+        assert!(traffic["found"].as_str().unwrap().ends_with("(and 1 other cdsp doctor(s))"), "{v}");
+    }
+
+    // Host 2 on ttl=0 while host 1's nodes (here a heartbeat publisher) and doctor use the LAN.
+    let _node = Kill(python_heartbeats(&h1, &lan, "driver"));
+    let local = format!("udpm://239.255.76.67:7889?ttl=0&recv_buf_size={}", rmem_max());
+    let r = doctors(&[(&h1, args), (&h2, &["--lcm-url", &local, "--listen", "2"])]);
+    let (code, v) = &r[1];
+    assert_eq!(*code, 1, "{v}");
+    let ttl = check(v, "ttl");
+    assert_eq!(ttl["status"], "fail", "{v}");
+    assert!(
+        ttl["found"].as_str().unwrap().contains("peers on other hosts are on the bus (10.76.0.1)"),
+        "{v}"
+    );
+    let reach = check(v, "reach");
+    assert_eq!(reach["status"], "fail", "{v}");
+    assert!(
+        reach["found"]
+            .as_str()
+            .unwrap()
+            .contains("one way only: this host hears 10.76.0.1, but 10.76.0.1 does not hear this host"),
+        "{v}"
+    );
+    assert_eq!(reach["fix"].as_str().unwrap(), format!("--lcm-url '{}'", local.replace("ttl=0", "ttl=1")));
+    // Host 1's clock, seen from host 2 (one kernel clock: minus the link's latency).
+    let clock = v["clock"].as_array().unwrap();
+    let c1 = clock.iter().find(|c| c["host"] == "10.76.0.1").unwrap_or_else(|| panic!("{v}"));
+    assert_eq!((c1["local"].as_bool(), c1["nodes"][0].as_str()), (Some(false), Some("driver")), "{v}");
+    let off = c1["offset_ms"].as_f64().unwrap();
+    assert!((-100.0..=0.0).contains(&off), "offset {off} ms: {v}");
+    assert_eq!(check(v, "clock")["status"], "ok", "{v}");
+    assert_eq!(check(&r[0].1, "reach")["status"], "skip", "host 1 hears nothing of host 2: {}", r[0].1);
+    topo.stop();
 }

@@ -7,23 +7,24 @@
 //! 2 when the URL is not one LCM would accept.
 //!
 //! It opens its sockets the way LCM does ([`super::udpm`]) and publishes its self-test message on
-//! `CDSP_DOCTOR` (a logger on the bus records it, as it records LCM's `LCM_SELF_TEST`). The
-//! verdicts are pure functions of what it found ([`super::doctor_checks`]).
+//! `CDSP_DOCTOR` (a logger on the bus records it, as it records LCM's `LCM_SELF_TEST`); while it
+//! listens it says there, five times a second, which hosts it hears, so that doctors run at the
+//! same time on two hosts each report whether traffic flows both ways (`reach`). The verdicts
+//! are pure functions of what it found ([`super::doctor_checks`]).
 //!
 //! ```text
 //! $ ip netns exec h8 cdsp doctor --lcm-url 'udpm://239.255.76.67:7667?ttl=0&recv_buf_size=4194304'
 //! ```
 
-use super::doctor_checks::{self as dc, Check, Facts, Heard, HeartbeatSeen, Iface, SelfTest, Status};
+use super::doctor_checks::{
+    self as dc, Check, Facts, Heard, HeartbeatSeen, Iface, SelfTest, Status, DOCTOR_CHANNEL,
+};
 use super::udpm::{self, Receiver, Sender, UdpmUrl};
 use lcmtypes::{cdsp, LcmMessage};
 use serde_json::json;
 use std::collections::{BTreeMap, BTreeSet};
 use std::net::Ipv4Addr;
 use std::time::{Duration, Instant};
-
-/// The channel of the doctor's own datagrams.
-pub const DOCTOR_CHANNEL: &str = "CDSP_DOCTOR";
 
 /// `cdsp doctor` flags.
 #[derive(clap::Args, Debug)]
@@ -141,14 +142,30 @@ fn probe(url: UdpmUrl, a: &DoctorArgs) -> Facts {
     };
     let mut listener = Listener::new(&facts);
     facts.self_test = self_test(&rx, &tx, &mut listener, Duration::from_secs_f64(a.timeout));
-    let until = Instant::now() + Duration::from_secs_f64(a.listen);
+    let mut seq = match &facts.self_test {
+        SelfTest::Heard { sent, .. } | SelfTest::Silent { sent, .. } => *sent,
+        SelfTest::Error { .. } => 0,
+    };
     let t0 = Instant::now();
+    let until = t0 + Duration::from_secs_f64(a.listen);
+    let mut next_hello = t0;
     loop {
-        let left = until.saturating_duration_since(Instant::now());
-        if left.is_zero() {
+        let now = Instant::now();
+        if now >= until {
             break;
         }
-        match rx.recv(left) {
+        if now >= next_hello {
+            // A doctor on another host learns from this whether it is heard here. A failed send
+            // is the self-test's to report.
+            let _ = tx.send(&udpm::encode_short(
+                seq,
+                DOCTOR_CHANNEL,
+                &dc::hello_payload(&listener.remote_heard()),
+            ));
+            seq = seq.wrapping_add(1);
+            next_hello = now + HELLO_PERIOD;
+        }
+        match rx.recv(until.min(next_hello).saturating_duration_since(Instant::now())) {
             Ok(Some(d)) => listener.take(&d, tx.port()),
             Ok(None) => {}
             Err(e) => {
@@ -206,6 +223,9 @@ fn self_test(rx: &Receiver, tx: &Sender, listener: &mut Listener, timeout: Durat
     SelfTest::Silent { channel, sent: sent_at.len() as u32, waited_ms: timeout.as_millis() as u64 }
 }
 
+/// How often a listening doctor says which hosts it hears.
+const HELLO_PERIOD: Duration = Duration::from_millis(200);
+
 /// Tallies what other senders publish.
 struct Listener {
     local: BTreeSet<Ipv4Addr>,
@@ -215,6 +235,11 @@ struct Listener {
 impl Listener {
     fn new(f: &Facts) -> Self {
         Self { local: f.local_addrs(), heard: Heard::default() }
+    }
+
+    /// The other hosts heard so far.
+    fn remote_heard(&self) -> BTreeSet<Ipv4Addr> {
+        self.heard.senders.keys().map(|a| *a.ip()).filter(|a| !self.local.contains(a)).collect()
     }
 
     fn take(&mut self, d: &udpm::Received, own_port: Option<u16>) {
@@ -227,6 +252,13 @@ impl Listener {
         };
         self.heard.senders.entry(d.from).or_default().add(&h);
         let Some(ch) = h.channel.as_deref() else { return };
+        if h.fragment.is_none() && ch == DOCTOR_CHANNEL {
+            let peer = self.heard.doctors.entry(d.from).or_default();
+            if let Some(heard) = dc::parse_hello(&d.bytes[h.payload_at..]) {
+                peer.hellos += 1;
+                peer.hears_us |= heard.iter().any(|a| self.local.contains(a));
+            }
+        }
         if h.fragment.is_none() && ch == nodes::runtime::lockstep::SIM_CLOCK_CHANNEL {
             self.heard.sim_clock = true;
         }
@@ -283,6 +315,9 @@ fn to_json(f: &Facts, checks: &[Check], pass: bool) -> serde_json::Value {
         "checks": checks,
         "senders": senders,
         "clock": clock,
+        "doctors": f.heard.iter().flat_map(|h| &h.doctors).map(|(a, p)| json!({
+            "addr": a.to_string(), "hellos": p.hellos, "hears_us": p.hears_us,
+        })).collect::<Vec<_>>(),
         "rmem_max": f.rmem_max,
         "rmem_default": f.rmem_default,
         "listened_s": f.heard.as_ref().map(|h| h.seconds),

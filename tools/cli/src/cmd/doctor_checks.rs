@@ -36,7 +36,8 @@ impl Status {
 /// One check's result.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Check {
-    /// Stable name for scripts: `url`, `route`, `ttl`, `recv_buffer`, `self_test`, `traffic`, `clock`.
+    /// Stable name for scripts: `url`, `route`, `ttl`, `reach`, `recv_buffer`, `self_test`,
+    /// `traffic`, `clock`.
     pub id: &'static str,
     pub status: Status,
     /// What was found.
@@ -145,6 +146,33 @@ pub struct Heard {
     pub foreign: u64,
     /// Whether a `SIM_CLOCK` was heard (the session runs on simulated time).
     pub sim_clock: bool,
+    /// Other `cdsp doctor`s heard, by sender.
+    pub doctors: BTreeMap<SocketAddrV4, PeerDoctor>,
+}
+
+/// Another doctor heard on the group: how many hellos, and whether one said it hears this host.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct PeerDoctor {
+    pub hellos: u32,
+    pub hears_us: bool,
+}
+
+/// The channel of the doctor's own datagrams (self-test and hellos).
+pub const DOCTOR_CHANNEL: &str = "CDSP_DOCTOR";
+
+const HELLO: &str = "cdsp doctor hello heard=";
+
+/// What a doctor publishes while it listens: the hosts it has heard, so that a doctor on each of
+/// two hosts tells both directions apart.
+pub fn hello_payload(heard: &BTreeSet<Ipv4Addr>) -> Vec<u8> {
+    let list: Vec<String> = heard.iter().map(|a| a.to_string()).collect();
+    format!("{HELLO}{}", list.join(",")).into_bytes()
+}
+
+/// The hosts a hello says its doctor heard; `None` for other payloads (a self-test).
+pub fn parse_hello(payload: &[u8]) -> Option<BTreeSet<Ipv4Addr>> {
+    let rest = std::str::from_utf8(payload).ok()?.strip_prefix(HELLO)?;
+    Some(rest.split(',').filter_map(|a| a.parse().ok()).collect())
 }
 
 /// Everything the doctor found; [`evaluate`] turns it into verdicts.
@@ -210,7 +238,71 @@ impl Facts {
 
 /// Every check, in the order they are shown.
 pub fn evaluate(f: &Facts) -> Vec<Check> {
-    vec![url(f), route(f), ttl(f), recv_buffer(f), self_test(f), traffic(f), clock(f)]
+    vec![url(f), route(f), ttl(f), reach(f), recv_buffer(f), self_test(f), traffic(f), clock(f)]
+}
+
+/// Hellos a doctor sends in a second; fewer than this from a peer are too little overlap to
+/// conclude that it does not hear us.
+const HELLOS_TO_CONCLUDE: u32 = 3;
+
+fn reach(f: &Facts) -> Check {
+    let Some(h) = &f.heard else {
+        return check("reach", Status::Skip, "not listened: the socket could not be opened".into(), None);
+    };
+    let local = f.local_addrs();
+    let peers: BTreeMap<Ipv4Addr, PeerDoctor> =
+        h.doctors.iter().filter(|(a, _)| !local.contains(a.ip())).fold(BTreeMap::new(), |mut m, (a, p)| {
+            let e: &mut PeerDoctor = m.entry(*a.ip()).or_default();
+            e.hellos += p.hellos;
+            e.hears_us |= p.hears_us;
+            m
+        });
+    if peers.is_empty() {
+        return check(
+            "reach",
+            Status::Skip,
+            "no cdsp doctor on another host heard: run it on each host at the same time to test both directions".into(),
+            None,
+        );
+    }
+    let list = |want: fn(&PeerDoctor) -> bool| -> Vec<String> {
+        peers.iter().filter(|(_, p)| want(p)).map(|(a, _)| a.to_string()).collect()
+    };
+    let both = list(|p| p.hears_us);
+    let one_way = list(|p| !p.hears_us && p.hellos >= HELLOS_TO_CONCLUDE);
+    let unsure = list(|p| !p.hears_us && p.hellos < HELLOS_TO_CONCLUDE);
+    let mut found = Vec::new();
+    if !both.is_empty() {
+        found.push(format!("both directions work with {}", both.join(", ")));
+    }
+    if !one_way.is_empty() {
+        found.push(format!(
+            "one way only: this host hears {0}, but {0} does not hear this host",
+            one_way.join(", ")
+        ));
+    }
+    if !unsure.is_empty() {
+        found.push(format!(
+            "{} heard too briefly to tell whether it hears this host (a longer --listen on both)",
+            unsure.join(", ")
+        ));
+    }
+    let found = found.join("; ");
+    if !one_way.is_empty() {
+        let fix = if f.url.ttl == 0 {
+            format!("--lcm-url '{}'", f.url.with_ttl(1))
+        } else {
+            format!(
+                "ip route get {}   # on {}: multicast must route to the LAN there too; then its firewall (UDP port {}) and the switch's IGMP snooping",
+                f.url.group,
+                one_way.join(", "),
+                f.url.port
+            )
+        };
+        return check("reach", Status::Fail, found, Some(fix));
+    }
+    let status = if unsure.is_empty() { Status::Ok } else { Status::Warn };
+    check("reach", status, found, None)
 }
 
 fn url(f: &Facts) -> Check {
@@ -401,7 +493,12 @@ fn traffic(f: &Facts) -> Check {
         "--lcm-url '{}'   # another port (a lockstep session also uses port+1 for acknowledgements)",
         f.url.with_port(other_port)
     ));
-    if h.senders.is_empty() {
+    let is_doctor = |t: &SenderTally| t.channels.keys().all(|c| c == DOCTOR_CHANNEL);
+    let doctors = h.senders.values().filter(|t| !t.channels.is_empty() && is_doctor(t)).count();
+    let others: BTreeMap<&SocketAddrV4, &SenderTally> =
+        h.senders.iter().filter(|(_, t)| t.channels.is_empty() || !is_doctor(t)).collect();
+    let doctors = if doctors > 0 { format!(" (and {doctors} other cdsp doctor(s))") } else { String::new() };
+    if others.is_empty() {
         let foreign = if h.foreign > 0 {
             format!(" ({} datagrams that are not LCM's)", h.foreign)
         } else {
@@ -410,7 +507,7 @@ fn traffic(f: &Facts) -> Check {
         return check(
             "traffic",
             Status::Ok,
-            format!("no other LCM traffic on {} in {:.1} s{foreign}", f.url.addr(), h.seconds),
+            format!("no other LCM traffic on {} in {:.1} s{foreign}{doctors}", f.url.addr(), h.seconds),
             None,
         );
     }
@@ -425,8 +522,7 @@ fn traffic(f: &Facts) -> Check {
         .map(|(n, s)| format!("node {n:?} heartbeats from {}", addr_list(s.iter())))
         .collect();
     let local = f.local_addrs();
-    let senders: Vec<String> = h
-        .senders
+    let senders: Vec<String> = others
         .iter()
         .map(|(a, t)| {
             let here = if local.contains(a.ip()) { " (this host)" } else { "" };
@@ -441,8 +537,8 @@ fn traffic(f: &Facts) -> Check {
         })
         .collect();
     let summary = format!(
-        "{} other sender(s) on {} in {:.1} s: {}",
-        h.senders.len(),
+        "{} other sender(s) on {} in {:.1} s: {}{doctors}",
+        others.len(),
         f.url.addr(),
         h.seconds,
         senders.join("; ")
@@ -624,6 +720,7 @@ mod tests {
                 ("url", Status::Ok),
                 ("route", Status::Ok),
                 ("ttl", Status::Ok),
+                ("reach", Status::Skip),
                 ("recv_buffer", Status::Ok),
                 ("self_test", Status::Ok),
                 ("traffic", Status::Ok),
@@ -631,7 +728,7 @@ mod tests {
             ]
         );
         assert!(c[1].found.contains("dev lo (route 224.0.0.0/4, source 127.0.0.1)"), "{}", c[1].found);
-        assert!(c[3].found.contains("got 4194304"), "{}", c[3].found);
+        assert!(c[4].found.contains("got 4194304"), "{}", c[4].found);
     }
 
     #[test]
@@ -775,6 +872,48 @@ mod tests {
         assert_eq!(get(&f, "clock").status, Status::Ok);
         f.heard.as_mut().unwrap().sim_clock = true;
         assert_eq!(get(&f, "clock").status, Status::Skip);
+    }
+
+    #[test]
+    fn hellos_from_doctors_on_other_hosts_tell_one_way_from_both_ways() {
+        let heard = BTreeSet::from([Ipv4Addr::new(10, 0, 0, 1), Ipv4Addr::new(10, 0, 0, 3)]);
+        assert_eq!(parse_hello(&hello_payload(&heard)), Some(heard));
+        assert_eq!(parse_hello(&hello_payload(&BTreeSet::new())), Some(BTreeSet::new()));
+        assert_eq!(parse_hello(b"cdsp doctor pid 1 t 2"), None);
+
+        let mut f = facts("udpm://239.255.76.67:7667?ttl=1");
+        let peer = |ip: [u8; 4]| SocketAddrV4::new(Ipv4Addr::from(ip), 4000);
+        let h = f.heard.as_mut().unwrap();
+        h.doctors.insert(peer([10, 0, 0, 2]), PeerDoctor { hellos: 5, hears_us: true });
+        h.doctors.insert(peer([127, 0, 0, 1]), PeerDoctor { hellos: 5, hears_us: false });
+        let c = get(&f, "reach");
+        assert_eq!((c.status, c.found.as_str()), (Status::Ok, "both directions work with 10.0.0.2"));
+        let h = f.heard.as_mut().unwrap();
+        h.doctors.insert(peer([10, 0, 0, 3]), PeerDoctor { hellos: 5, hears_us: false });
+        h.doctors.insert(peer([10, 0, 0, 4]), PeerDoctor { hellos: 1, hears_us: false });
+        let c = get(&f, "reach");
+        assert_eq!(c.status, Status::Fail);
+        assert!(
+            c.found.contains("one way only: this host hears 10.0.0.3, but 10.0.0.3 does not hear this host"),
+            "{}",
+            c.found
+        );
+        assert!(c.found.contains("10.0.0.4 heard too briefly"), "{}", c.found);
+        assert!(c.fix.unwrap().starts_with("ip route get 239.255.76.67   # on 10.0.0.3"));
+        f.url = f.url.with_ttl(0);
+        assert_eq!(get(&f, "reach").fix.unwrap(), "--lcm-url 'udpm://239.255.76.67:7667?ttl=1'");
+        f.heard.as_mut().unwrap().doctors.retain(|a, _| a.ip().octets()[3] != 3);
+        assert_eq!(get(&f, "reach").status, Status::Warn);
+    }
+
+    #[test]
+    fn other_doctors_are_not_another_session() {
+        let mut f = facts("udpm://239.255.76.67:7667?ttl=1");
+        let (a, t) = sender([10, 0, 0, 2], 40000, "CDSP_DOCTOR");
+        f.heard.as_mut().unwrap().senders.insert(a, t);
+        let c = get(&f, "traffic");
+        assert_eq!(c.status, Status::Ok);
+        assert!(c.found.ends_with("(and 1 other cdsp doctor(s))"), "{}", c.found);
     }
 
     #[test]
