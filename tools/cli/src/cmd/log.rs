@@ -6,8 +6,9 @@
 //! `cdsp log info FILE` summarises channels, types and the time span. `cdsp log export FILE
 //! --mcap OUT` writes an MCAP file (`log_export`). `cat` selects with `--channel REGEX`,
 //! `--from`/`--to`, `--trial N` ([`super::log_filter`]); `cdsp log slice` writes such a selection
-//! as a new log ([`super::log_slice`]) and `cdsp log diff A B` compares two logs
-//! ([`super::log_diff`]). `cat`, `info`, `slice` and `diff` read through [`super::log_read`], so a
+//! as a new log ([`super::log_slice`]), `cdsp log diff A B` compares two logs
+//! ([`super::log_diff`]) and `cdsp log merge` puts the logs of several hosts on one timeline
+//! ([`super::log_merge`]). `cat`, `info`, `slice` and `diff` read through [`super::log_read`], so a
 //! file that is not a complete log is an error naming the byte offset where it stops making sense
 //! (exit status 2); `--lenient` reads what it can and warns.
 //!
@@ -78,6 +79,8 @@ pub enum LogCommand {
     Diff(super::log_diff::DiffArgs),
     /// Write a selection of a log (a trial, a time window, channels) as a new log.
     Slice(super::log_slice::SliceArgs),
+    /// Merge the logs of several hosts onto one timeline (clock offsets from heartbeats).
+    Merge(super::log_merge::MergeArgs),
 }
 
 /// The type database of `--types DIR...` over the compiled types.
@@ -169,6 +172,7 @@ pub fn run(cmd: LogCommand) -> anyhow::Result<()> {
         }
         LogCommand::Diff(a) => super::log_diff::run(a),
         LogCommand::Slice(a) => super::log_slice::run(a),
+        LogCommand::Merge(a) => super::log_merge::run(a),
         LogCommand::Info { file, lenient, types } => {
             let mut dec = LogDecoder::new(type_db(&types)?, &file);
             let mut log = LogReader::open(&file, lenient)?;
