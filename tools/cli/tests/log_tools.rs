@@ -30,9 +30,9 @@ fn session(seed: u64) -> Vec<Outgoing> {
         seed,
         ..SessionConfig::default()
     };
-    let (reports, log) = inproc::run(cfg, seed, 200_000, None).unwrap();
-    assert_eq!(reports[0].results.len(), 3, "the session ran its trials");
-    log
+    let s = inproc::run(cfg, seed, 200_000, None).unwrap();
+    assert_eq!(s.reports[0].results.len(), 3, "the session ran its trials");
+    s.log.into_iter().map(|p| p.msg).collect()
 }
 
 fn to_events(log: &[Outgoing]) -> Vec<LogEvent> {

@@ -183,10 +183,6 @@ fn truncated_messages_give_the_compiled_decoders_errors() {
         t: vec![0.0, 1.0],
         position: vec![[1.0; 3]; 2],
         orientation: vec![[1.0, 0.0, 0.0, 0.0]; 2],
-        linear_velocity: vec![[0.0; 3]; 2],
-        angular_velocity: vec![[0.0; 3]; 2],
-        linear_acceleration: vec![[0.0; 3]; 2],
-        angular_acceleration: vec![[0.0; 3]; 2],
         joint_angles: vec![vec![0.5]; 2],
         ..Default::default()
     };

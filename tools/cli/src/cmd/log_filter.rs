@@ -26,7 +26,7 @@
 //! ```
 
 use lcmtypes::{cdsp, LcmMessage};
-use nodes::lab::channels as ch;
+use nodes::lab::registry as ch;
 use nodes::lcm::eventlog::LogEvent;
 use nodes::runtime::lockstep::SIM_CLOCK_CHANNEL;
 use std::collections::BTreeMap;
@@ -145,7 +145,7 @@ pub struct TrialScanner {
 impl TrialScanner {
     /// Looks at the event with this index (undecodable plan messages are ignored).
     pub fn feed(&mut self, index: u64, channel: &str, data: &[u8]) {
-        if channel == ch::PLAN_REQUEST {
+        if channel == ch::PLAN_REQUEST.name() {
             let Ok(r) = cdsp::PlanRequest::decode(data) else { return };
             if self.by_plan.contains_key(&r.plan_id) {
                 return;
@@ -165,7 +165,7 @@ impl TrialScanner {
             });
             self.superseded.push(None);
             *n += 1;
-        } else if channel == ch::PLAN_STATUS {
+        } else if channel == ch::PLAN_STATUS.name() {
             let Ok(s) = cdsp::PlanStatus::decode(data) else { return };
             let Some(&i) = self.by_plan.get(&s.plan_id) else { return };
             if self.superseded[i].is_some() {
@@ -454,17 +454,17 @@ mod tests {
     fn trials_run_from_request_to_final_status_per_task() {
         let evs: Vec<(&str, Vec<u8>)> = vec![
             ("X", vec![]),                                             // 0
-            (ch::PLAN_REQUEST, request(2, "a")),                       // 1: a#0
-            (ch::PLAN_STATUS, status(2, cdsp::PlanStatus::RUNNING)),   // 2
-            (ch::PLAN_REQUEST, request(2, "a")),                       // 3: goal moved, same trial
-            (ch::PLAN_STATUS, status(2, cdsp::PlanStatus::CONVERGED)), // 4
+            (ch::PLAN_REQUEST.name(), request(2, "a")),                       // 1: a#0
+            (ch::PLAN_STATUS.name(), status(2, cdsp::PlanStatus::RUNNING)),   // 2
+            (ch::PLAN_REQUEST.name(), request(2, "a")),                       // 3: goal moved, same trial
+            (ch::PLAN_STATUS.name(), status(2, cdsp::PlanStatus::CONVERGED)), // 4
             ("X", vec![]),                                             // 5
-            (ch::PLAN_REQUEST, request(3, "a")),                       // 6: a#1, times out
+            (ch::PLAN_REQUEST.name(), request(3, "a")),                       // 6: a#1, times out
             ("X", vec![]),                                             // 7
-            (ch::PLAN_REQUEST, request(4, "b")),                       // 8: b#0
-            (ch::PLAN_STATUS, status(3, cdsp::PlanStatus::FAILED)),    // 9: too late for plan 3
-            (ch::PLAN_STATUS, status(4, cdsp::PlanStatus::FAILED)),    // 10
-            (ch::PLAN_REQUEST, request(5, "b")),                       // 11: b#1, to the end
+            (ch::PLAN_REQUEST.name(), request(4, "b")),                       // 8: b#0
+            (ch::PLAN_STATUS.name(), status(3, cdsp::PlanStatus::FAILED)),    // 9: too late for plan 3
+            (ch::PLAN_STATUS.name(), status(4, cdsp::PlanStatus::FAILED)),    // 10
+            (ch::PLAN_REQUEST.name(), request(5, "b")),                       // 11: b#1, to the end
             ("X", vec![]),                                             // 12
         ];
         let mut s = TrialScanner::default();

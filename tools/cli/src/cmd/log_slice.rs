@@ -14,7 +14,7 @@
 
 use super::log_filter::{self, SelectArgs};
 use anyhow::Context as _;
-use nodes::lab::channels as ch;
+use nodes::lab::registry as ch;
 use nodes::lcm::eventlog::EventLog;
 use std::path::PathBuf;
 
@@ -23,7 +23,7 @@ use std::path::PathBuf;
 /// definitions on `CDSP_TYPE_CATALOG`, node configurations: channels named `*_TYPES`, `*_CONFIG`)
 /// and the state a node replaying the window needs (the models the generator drives with).
 pub fn carried_over(channel: &str) -> bool {
-    const STATE: &[&str] = &[ch::POSE_MODEL, lcmtypes::catalog::CHANNEL];
+    const STATE: &[&str] = &[ch::POSE_MODEL.name(), lcmtypes::catalog::CHANNEL];
     STATE.contains(&channel) || channel.ends_with("_TYPES") || channel.ends_with("_CONFIG")
 }
 
