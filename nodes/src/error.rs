@@ -24,7 +24,7 @@ pub enum NodeError {
     Decode {
         channel: String,
         #[source]
-        source: lcmtypes::DecodeError,
+        source: Box<lcmtypes::DecodeError>,
     },
     /// A message arrived on a channel the node has no input for (a subscription bug).
     #[error("{channel}: the node has no input for this channel")]
@@ -36,7 +36,7 @@ pub enum NodeError {
         channel: String,
         type_name: &'static str,
         #[source]
-        source: lcmtypes::EncodeError,
+        source: Box<lcmtypes::EncodeError>,
     },
     /// The input was understood but refused: `input` names it, `reason` says why and what
     /// would be accepted.
@@ -47,10 +47,10 @@ pub enum NodeError {
     WrongArm { input: &'static str, got: String, node: &'static str, ours: &'static str },
     /// A pose command no joint angles reach (the driver holds its position).
     #[error("pose command unreachable, holding: {0}")]
-    Unreachable(#[source] robot::RobotError),
+    Unreachable(#[source] Box<robot::RobotError>),
     /// The robot model, IK or emulator refused an input.
     #[error(transparent)]
-    Robot(#[from] robot::RobotError),
+    Robot(Box<robot::RobotError>),
     /// Training or a model check failed.
     #[error(transparent)]
     Learner(#[from] learner::LearnerError),
@@ -61,9 +61,14 @@ pub enum NodeError {
         #[source]
         source: std::io::Error,
     },
-    /// A persisted file could not be read back (a dataset at start).
-    #[error("{}: {problem}", path.display())]
-    Load { path: PathBuf, problem: String },
+    /// A persisted file could not be read back (a dataset at start): unreadable, not JSON, or
+    /// not the message it should hold.
+    #[error("{}: {source}", path.display())]
+    Load {
+        path: PathBuf,
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
     /// The LCM transport failed.
     #[error(transparent)]
     Lcm(#[from] crate::lcm::LcmError),
@@ -73,6 +78,13 @@ pub enum NodeError {
     /// A session spec is malformed or inconsistent.
     #[error(transparent)]
     Spec(#[from] crate::lab::spec::SpecError),
+}
+
+// The large sources are boxed so that every `Result<_, NodeError>` stays small.
+impl From<robot::RobotError> for NodeError {
+    fn from(e: robot::RobotError) -> Self {
+        Self::Robot(Box::new(e))
+    }
 }
 
 impl NodeError {

@@ -29,7 +29,7 @@ struct Recording {
 pub struct DemoLoggerConfig {
     /// The arm it records.
     pub arm: Arm,
-    /// Dataset directory (demonstrations go to DIR/<task>/demo_<id>.json); none: publish only.
+    /// Dataset directory (demonstrations go to `DIR/<task>/demo_<id>.json`); none: publish only.
     pub dataset: Option<PathBuf>,
 }
 
@@ -133,9 +133,10 @@ pub fn load_all(dir: &Path, task: &str) -> Result<Vec<cdsp::Demonstration>, Node
         if p.extension().is_some_and(|x| x == "json")
             && !p.file_name().unwrap().to_string_lossy().starts_with('.')
         {
-            let load = |problem: String| NodeError::Load { path: p.clone(), problem };
-            let text = std::fs::read_to_string(&p).map_err(|e| load(e.to_string()))?;
-            let mut v: serde_json::Value = serde_json::from_str(&text).map_err(|e| load(e.to_string()))?;
+            let load =
+                |e: Box<dyn std::error::Error + Send + Sync>| NodeError::Load { path: p.clone(), source: e };
+            let text = std::fs::read_to_string(&p).map_err(|e| load(e.into()))?;
+            let mut v: serde_json::Value = serde_json::from_str(&text).map_err(|e| load(e.into()))?;
             // Datasets written while demonstration_t carried derivatives: the trainer never used
             // them (it differentiates the poses itself), so they are dropped, not refused.
             if let Some(m) = v.as_object_mut() {
@@ -143,8 +144,8 @@ pub fn load_all(dir: &Path, task: &str) -> Result<Vec<cdsp::Demonstration>, Node
                     m.remove(k);
                 }
             }
-            let d = <cdsp::Demonstration as lcmtypes::LcmMessage>::from_json(&v)
-                .map_err(|e| load(e.to_string()))?;
+            let d =
+                <cdsp::Demonstration as lcmtypes::LcmMessage>::from_json(&v).map_err(|e| load(e.into()))?;
             out.push(d);
         }
     }

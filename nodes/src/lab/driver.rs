@@ -285,7 +285,7 @@ impl BaxterDriver {
             Err(e) => {
                 self.counters.ik_failures += 1;
                 self.ik_seed = None;
-                Err(NodeError::Unreachable(e))
+                Err(NodeError::Unreachable(Box::new(e)))
             }
         }
     }

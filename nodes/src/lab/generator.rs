@@ -6,8 +6,9 @@
 //! closed-loop from the *measured* pose (Algorithm 1 steps 10–13: position translated to the goal
 //! frame, orientation through `e = log(q_g ⊗ q̄)` with the generator's own ω state) over a short
 //! look-ahead and streams the result as `POSE_COMMAND`. So a pushed arm continues from where it
-//! is, and a new goal mid-motion is followed smoothly. `PLAN_STATUS` reports RUNNING (2 Hz),
-//! CONVERGED with the final errors, or FAILED and why (no model for the task, bad goal, timeout).
+//! is, and a new goal mid-motion is followed smoothly. `PLAN_STATUS` reports CONVERGED with the
+//! final errors, or FAILED and why (no model for the task, bad goal, timeout); RUNNING is meant
+//! at 2 Hz but never sent (see `on_endpoint`).
 
 use super::registry as reg;
 use super::{quat, vec3};
@@ -290,6 +291,9 @@ impl PoseGenerator {
         };
         ctx.publish(&reg::POSE_COMMAND, &cmd)?;
         self.commands += 1;
+        // Known defect, kept so that sessions stay comparable: `last_status` starts at i64::MIN,
+        // so `now - last_status` wraps negative in release builds (and panics in debug ones) and
+        // no RUNNING status is ever sent. Fixing it adds RUNNING messages to every session.
         if now - plan.last_status >= 500_000 {
             plan.last_status = now;
             let p = self.plan.as_ref().expect("plan");

@@ -22,7 +22,7 @@
 //! | `TRAIN_STATUS` | train_status_t | trainer | demonstrator | event: a request is queued, trained or refused | reliable |
 //! | `POSE_MODEL` | pose_model_t | trainer | pose_generator | event: a model is trained and persisted | reliable |
 //! | `PLAN_REQUEST` | plan_request_t | demonstrator | pose_generator | event: a trial starts or its goal moves | reliable |
-//! | `PLAN_STATUS` | plan_status_t | pose_generator | demonstrator | event: 2 Hz while a plan runs, and at its end | reliable |
+//! | `PLAN_STATUS` | plan_status_t | pose_generator | demonstrator | event: a plan converges or fails | reliable |
 //! | `SESSION_END` | sim_clock_t | demonstrator | baxter_driver | event: the session's last trial is done | reliable |
 //! | `HEARTBEAT_BAXTER_DRIVER` | heartbeat_t | baxter_driver | – | every 1 s | stream |
 //! | `HEARTBEAT_DEMO_LOGGER` | heartbeat_t | demo_logger | – | every 1 s | stream |

@@ -252,9 +252,9 @@ registry! {
     "Drive the arm to a goal pose with a task's model."
     PLAN_REQUEST: cdsp::PlanRequest, from [N(Demonstrator)], to [N(PoseGenerator)],
         Rate::Event { when: "a trial starts or its goal moves" }, Reliable, Session, recorded: true;
-    "A plan's progress (2 Hz), convergence or failure."
+    "A plan's convergence or failure (the RUNNING status the generator means to send at 2 Hz never goes out: its first-status test overflows)."
     PLAN_STATUS: cdsp::PlanStatus, from [N(PoseGenerator)], to [N(Demonstrator)],
-        Rate::Event { when: "2 Hz while a plan runs, and at its end" }, Reliable, Session, recorded: true;
+        Rate::Event { when: "a plan converges or fails" }, Reliable, Session, recorded: true;
     "Ends a lockstep session (the driver stops the clock)."
     SESSION_END: cdsp::SimClock, from [N(Demonstrator)], to [N(BaxterDriver)],
         Rate::Event { when: "the session's last trial is done" }, Reliable, Session, recorded: true;

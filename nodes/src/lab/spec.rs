@@ -279,7 +279,15 @@ impl SessionSpec {
         let spec: SessionSpec = serde_path_to_error::deserialize(de).map_err(|e| {
             let key = e.path().to_string();
             let key = if key == "." { "(the file)".to_string() } else { key };
-            key_error(origin, key, e.into_inner().message().trim_end().to_string())
+            let e = e.into_inner();
+            let mut problem = e.message().trim_end().to_string();
+            if let Some(span) = e.span() {
+                let before = &text[..span.start.min(text.len())];
+                let line = before.matches('\n').count() + 1;
+                let column = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
+                problem += &format!(" (line {line}, column {column})");
+            }
+            key_error(origin, key, problem)
         })?;
         spec.check(origin)?;
         Ok(spec)
@@ -564,7 +572,11 @@ mod tests {
         assert!(
             err("[nodes.trainer]\nhost = \"lab-pc-2\"\n").contains("key `nodes.trainer.host`: \"lab-pc-2\"")
         );
-        assert!(err("seed = 1\nseed = 2\n").contains("duplicate key"), "{}", err("seed = 1\nseed = 2\n"));
+        let e = err("seed = 1\nseed = 2\n");
+        assert!(
+            e.contains("key `(the file)`: duplicate key `seed`") && e.contains("(line 2, column 1)"),
+            "{e}"
+        );
     }
 
     #[test]

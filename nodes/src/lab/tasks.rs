@@ -142,6 +142,8 @@ pub fn demo_path(task: &Task, start: &Pose, rng: &mut impl Rng, dt: f64) -> Vec<
     let pause = rng.gen_range(0.2..0.6);
     let tremor_amp = rng.gen_range(0.001..0.002);
     let tremor_hz = rng.gen_range(6.0..10.0);
+    // 6.28, not τ: the range decides every sampled phase, so every demonstration of a seed.
+    #[allow(clippy::approx_constant)]
     let phase = Vector3::new(rng.gen_range(0.0..6.28), rng.gen_range(0.0..6.28), rng.gen_range(0.0..6.28));
     // Segment schedule: (t0, duration, from, to), with the pause as a zero-motion segment.
     let mut segs = Vec::new();

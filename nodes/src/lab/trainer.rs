@@ -36,7 +36,7 @@ crate::node_input! {
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrainerConfig {
-    /// Where models are persisted (DIR/<task>.json); none: publish only.
+    /// Where models are persisted (`DIR/<task>.json`); none: publish only.
     pub models: Option<PathBuf>,
     /// Load the demonstrations already persisted in this dataset directory at start …
     pub dataset: Option<PathBuf>,

@@ -66,14 +66,15 @@ impl<M: LcmMessage> Channel<M> {
     }
     /// Decodes a message received on this channel.
     pub fn decode(&self, data: &[u8]) -> Result<M, NodeError> {
-        M::decode(data).map_err(|source| NodeError::Decode { channel: self.name.to_owned(), source })
+        M::decode(data)
+            .map_err(|source| NodeError::Decode { channel: self.name.to_owned(), source: Box::new(source) })
     }
     /// Encodes a message for this channel.
     pub fn encode(&self, msg: &M) -> Result<Vec<u8>, NodeError> {
         msg.encode().map_err(|source| NodeError::Encode {
             channel: self.name.to_owned(),
             type_name: M::TYPE_NAME,
-            source,
+            source: Box::new(source),
         })
     }
 }
@@ -121,8 +122,8 @@ impl<M: LcmMessage> Input for Typed<M> {
         Vec::new()
     }
     fn decode(channel: &str, data: &[u8]) -> Result<Self, NodeError> {
-        let msg =
-            M::decode(data).map_err(|source| NodeError::Decode { channel: channel.to_owned(), source })?;
+        let msg = M::decode(data)
+            .map_err(|source| NodeError::Decode { channel: channel.to_owned(), source: Box::new(source) })?;
         Ok(Self { channel: channel.to_owned(), msg })
     }
 }
@@ -139,6 +140,9 @@ macro_rules! node_input {
         }
     ) => {
         $(#[$meta])*
+        // Each input is decoded, moved into its handler once and dropped: boxing the large
+        // messages (demonstrations, models) would only add an allocation per message.
+        #[allow(clippy::large_enum_variant)]
         #[derive(Debug, Clone)]
         $vis enum $name {
             $( $(#[$vmeta])* $variant($ty) ),*

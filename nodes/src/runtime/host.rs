@@ -175,7 +175,8 @@ impl<N: Node> NodeHost<N> {
                 self.stats.published += 1;
             }
             Err(source) => {
-                let e = NodeError::Encode { channel, type_name: "the host's message", source };
+                let e =
+                    NodeError::Encode { channel, type_name: "the host's message", source: Box::new(source) };
                 self.record_error(&e, "not published");
             }
         }

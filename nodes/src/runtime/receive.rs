@@ -9,13 +9,16 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+/// A receive thread (see [`spawn_receiver`]): its result is LCM's last handling error.
+pub type ReceiveThread = std::thread::JoinHandle<Result<(), LcmError>>;
+
 /// Subscribes `channels` on `lcm` and forwards every message into a crossbeam channel, from a
 /// receive thread that handles LCM until `stop` is set. Returns the receiver and the thread.
 pub fn spawn_receiver(
     lcm: Arc<Lcm>,
     channels: &[String],
     stop: Arc<AtomicBool>,
-) -> Result<(Receiver<ReceivedMessage>, std::thread::JoinHandle<Result<(), LcmError>>), LcmError> {
+) -> Result<(Receiver<ReceivedMessage>, ReceiveThread), LcmError> {
     let rx = subscribe_into(&lcm, channels)?;
     let handle = std::thread::Builder::new()
         .name("lcm-recv".into())
