@@ -22,7 +22,7 @@
 //! | `TRAIN_STATUS` | train_status_t | trainer | demonstrator | event: a request is queued, trained or refused | reliable |
 //! | `POSE_MODEL` | pose_model_t | trainer | pose_generator | event: a model is trained and persisted | reliable |
 //! | `PLAN_REQUEST` | plan_request_t | demonstrator | pose_generator | event: a trial starts or its goal moves | reliable |
-//! | `PLAN_STATUS` | plan_status_t | pose_generator | demonstrator | event: 2 Hz while a plan runs, and at its end | reliable |
+//! | `PLAN_STATUS` | plan_status_t | pose_generator | demonstrator | event: a plan converges or fails | reliable |
 //! | `SESSION_END` | sim_clock_t | demonstrator | baxter_driver | event: the session's last trial is done | reliable |
 //! | `HEARTBEAT_BAXTER_DRIVER` | heartbeat_t | baxter_driver | – | every 1 s | stream |
 //! | `HEARTBEAT_DEMO_LOGGER` | heartbeat_t | demo_logger | – | every 1 s | stream |
@@ -38,7 +38,8 @@
 //! | `CONFIG_SESSION_RECORDER` | node_config_t | session_recorder | – | once at start | reliable |
 //! | `SIM_CLOCK` | sim_clock_t | lockstep master | lockstep followers | every 10 ms while a lockstep session runs | reliable |
 //! | `SIM_ACK` (ack URL) | sim_ack_t | lockstep followers | lockstep master | every 10 ms while a lockstep session runs | reliable |
-//! | `LAB_LOGGER_PROBE` | heartbeat_t | cdsp lab | lcm-logger | event: cdsp lab starts, until lcm-logger records | stream |
+//! | `LCM_LOGGER_PROBE` | heartbeat_t | cdsp lab | lcm-logger | event: cdsp lab starts, until lcm-logger records | stream |
+//! | `CDSP_TYPE_CATALOG` | type_catalog_t | cdsp lab, session_recorder | lcm-logger | once at start | reliable |
 //!
 //! Errors are [`crate::NodeError`]s; a session and every node's settings are described by the
 //! session spec ([`spec`]).
