@@ -11,7 +11,7 @@ APT_PACKAGES=(
   liblcm-dev liblcm-bin liblcm-java   # LCM 1.3.1: headers + lib, lcm-gen/logger/logplayer, lcm.jar
   libglib2.0-dev pkg-config           # pkg-config lcm needs glib's .pc files
   libclang-dev                        # bindgen
-  libopenblas-dev gfortran            # clarabel's SDP path (BLAS/LAPACK)
+  libblas-dev liblapack-dev gfortran  # clarabel's SDP path: reference BLAS/LAPACK (tools/netlib-src)
   python3-venv python3-pip
 )
 PY_PACKAGES=(lcm==1.5.3)

@@ -73,8 +73,8 @@ use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
 use nalgebra::DMatrix;
 
-// BLAS/LAPACK: clarabel (feature `sdp-openblas`) names blas_src/lapack_src itself; the
-// learner's direct `openblas-src` dependency with feature `system` makes that Debian's OpenBLAS.
+// BLAS/LAPACK: clarabel (feature `sdp-netlib`) names blas_src/lapack_src itself; the workspace
+// patches netlib-src to tools/netlib-src, Debian's reference libraries (the same bits on any CPU).
 
 /// Index of one scalar decision variable.
 pub type Var = usize;
