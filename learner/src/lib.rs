@@ -5,6 +5,9 @@
 pub mod error;
 pub use error::{LearnerError, Result};
 
+// sin/exp/log/… from the libm crate for the whole program: the same bits on every x86-64 CPU.
+use portable_math as _;
+
 // Shared core (position issue owns these files).
 pub mod bench_lasa;
 pub mod demo;

@@ -23,6 +23,9 @@ mod linalg;
 pub mod model;
 pub mod pose;
 
+// sin/cos/atan2/… from the libm crate for the whole program: the same bits on every x86-64 CPU.
+use portable_math as _;
+
 pub use budget::{AttemptBudget, Budget, Clock, ClockBudget};
 pub use emulator::{Emulator, EmulatorConfig, JointCommand, JointMode, JointState, TeachTarget};
 pub use error::RobotError;
