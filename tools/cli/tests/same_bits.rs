@@ -2,8 +2,9 @@
 //! CPU trains it. On one machine, the settings that make OpenBLAS and glibc pick the code another
 //! CPU would get (`OPENBLAS_CORETYPE`, `GLIBC_TUNABLES` masking FMA/AVX2) must leave an
 //! orientation model's reproductions and certificates and a 3-D position model file
-//! byte-identical; and no binary of the lab may import a transcendental function from glibc
-//! (they come from tools/portable-math).
+//! byte-identical; no binary of the lab may import a transcendental function from glibc (they
+//! come from tools/portable-math); and nalgebra's large products must be the plain loop, not a
+//! CPU-chosen fused kernel.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -188,5 +189,28 @@ fn no_lab_binary_imports_a_transcendental_function_from_glibc() {
         assert!(imported.is_empty(), "{} imports {imported:?} from glibc", exe.display());
         // The check sees imports at all: every binary takes malloc from glibc.
         assert!(text.lines().any(|l| l.contains("malloc")), "{}: no imports listed", exe.display());
+    }
+}
+
+/// nalgebra multiplies dynamic matrices whose every dimension exceeds 5 with matrixmultiply, which
+/// would pick an AVX-512, FMA or AVX kernel by the CPU at run time; `.cargo/config.toml` builds it
+/// with its portable kernel only, whose sums are the plain k-ordered loop below (no fused
+/// multiply-add), bit for bit on every CPU. On a CPU with FMA the fused kernels round
+/// differently, so without that setting this fails here.
+#[test]
+fn large_nalgebra_products_are_the_plain_loop() {
+    let (n, m, p) = (9, 13, 11);
+    let entry = |i: usize, j: usize, s: f64| ((i * 31 + j * 17) as f64 * s).sin() * 1.0e3 + 0.1 * j as f64;
+    let a = nalgebra::DMatrix::from_fn(n, m, |i, j| entry(i, j, 0.37));
+    let b = nalgebra::DMatrix::from_fn(m, p, |i, j| entry(i, j, 0.53));
+    let c = &a * &b;
+    for i in 0..n {
+        for j in 0..p {
+            let mut s = 0.0;
+            for k in 0..m {
+                s += a[(i, k)] * b[(k, j)];
+            }
+            assert_eq!(c[(i, j)].to_bits(), s.to_bits(), "({i}, {j}): {} vs {s}", c[(i, j)]);
+        }
     }
 }

@@ -16,12 +16,13 @@
 //! pair into `sincos`), nalgebra's and `k`'s quaternion and rotation code, and the reference
 //! LAPACK's Fortran `LOG`/`**`. A regular definition in the link wins over the shared
 //! `libm.so.6`'s, so these symbols are not imported from glibc at all; `tools/cli/tests/same_bits.rs`
-//! checks that on the built `cdsp` binary. The functions that are exact in every implementation
+//! checks that on `cdsp` and every node binary. The functions that are exact in every implementation
 //! (`sqrt`, `fma`, `floor`, `fabs`, …) are left to glibc and the compiler.
 //!
-//! A crate links this one with `use portable_math as _;` and one call of [`linked`], which keeps
-//! the object file in the link whatever the order of the archives on the linker's command line
-//! (this crate is a single codegen unit: see the root `Cargo.toml`).
+//! A crate links this one with `use portable_math as _;` (learner and robot do). Its own calls of
+//! `exp`, `sin`, … are undefined symbols in its object files, so the linker takes this crate's
+//! object file, one codegen unit (see the root `Cargo.toml`), and with it every definition here.
+//! [`linked`] tells at run time whether that happened.
 //!
 //! ```
 //! // The same function, by its Rust name and through the C symbol the program calls.
