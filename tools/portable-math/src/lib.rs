@@ -1,6 +1,6 @@
 //! The C math library's transcendental functions (`sin`, `cos`, `exp`, `log`, `pow`, `atan2`, …)
-//! for the whole program, computed by the [`libm`] crate (a Rust port of musl's libm) instead of
-//! glibc's, so that they give the same bits on every x86-64 CPU.
+//! for the whole program, computed by the [`libm`] crate (a Rust port of musl's libm) and, for
+//! `exp`, by [`exp::exp`], instead of glibc's, so that they give the same bits on every x86-64 CPU.
 //!
 //! Why: glibc chooses among variants of `exp`, `log`, `pow`, `sin`, `cos`, `tan`, `atan`,
 //! `atan2`, `asin`, `acos` (and their `f32` forms) by the CPU at load time (ifuncs: FMA/AVX2 or
@@ -27,12 +27,12 @@
 //! ```
 //! // The same function, by its Rust name and through the C symbol the program calls.
 //! let x = 0.7_f64;
-//! assert_eq!(portable_math::exp(x).to_bits(), libm::exp(x).to_bits());
+//! assert_eq!(portable_math::sin(x).to_bits(), libm::sin(x).to_bits());
 //! extern "C" {
 //!     #[link_name = "exp"]
 //!     fn c_exp(x: f64) -> f64;
 //! }
-//! assert_eq!(unsafe { c_exp(x) }.to_bits(), libm::exp(x).to_bits());
+//! assert_eq!(unsafe { c_exp(x) }.to_bits(), portable_math::exp::exp(x).to_bits());
 //! assert!(portable_math::linked());
 //! ```
 
@@ -53,9 +53,18 @@ macro_rules! c_math {
     };
 }
 
+pub mod exp;
+
+/// `exp` of the C math library, computed by [`exp::exp`] (the same bits on every CPU, and as fast
+/// as glibc's table-driven `exp`; the `libm` crate's is a fifth of LASA's training time).
+#[no_mangle]
+pub extern "C" fn exp(x: f64) -> f64 {
+    exp::exp(x)
+}
+
 c_math!(f64:
     acos(x), asin(x), atan(x), atan2(y, x), cos(x), sin(x), tan(x),
-    exp(x), exp2(x), exp10(x), expm1(x), log(x), log2(x), log10(x), log1p(x), pow(x, y),
+    exp2(x), exp10(x), expm1(x), log(x), log2(x), log10(x), log1p(x), pow(x, y),
     sinh(x), cosh(x), tanh(x), asinh(x), acosh(x), atanh(x), cbrt(x), hypot(x, y),
 );
 
@@ -127,7 +136,7 @@ mod tests {
         // f64::exp / sin / powf lower to the C symbols, which this crate defines in this binary.
         let xs: Vec<f64> = (0..2000).map(|i| (i as f64 - 1000.0) * 0.0137).collect();
         for &x in &xs {
-            assert_eq!(std::hint::black_box(x).exp().to_bits(), libm::exp(x).to_bits(), "exp({x})");
+            assert_eq!(std::hint::black_box(x).exp().to_bits(), super::exp::exp(x).to_bits(), "exp({x})");
             assert_eq!(std::hint::black_box(x).sin().to_bits(), libm::sin(x).to_bits(), "sin({x})");
             assert_eq!(std::hint::black_box(x).cos().to_bits(), libm::cos(x).to_bits(), "cos({x})");
             let y = x.abs() + 0.5;
