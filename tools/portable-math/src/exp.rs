@@ -1,12 +1,14 @@
 //! `exp` by table and polynomial (Tang's method), in plain IEEE double operations: the same bits on
-//! every CPU, and about as fast as glibc's table-driven `exp`, where the `libm` crate's (FreeBSD's
-//! rational approximation, with a division) costs a fifth of the LASA benchmark's time.
+//! every CPU, and nearly as fast as glibc's table-driven `exp` (the learned field's evaluation is
+//! 10% slower with it, 38% with the `libm` crate's, FreeBSD's rational approximation with a
+//! division; `exp` is a fifth of the LASA benchmark's profile).
 //!
 //! exp(x) = 2^e · 2^(j/128) · exp(r), with k = e·128 + j the integer nearest to x·128/ln 2 and
 //! r = x − k·ln 2/128, |r| ≤ ln 2/256 + ε. 2^(j/128) comes from a table of double-double values
 //! (build.rs), exp(r) − 1 from its Taylor polynomial of degree 5 (the first term left out is below
 //! 2^-60 relative at this |r|); the one rounding that matters is the last addition, so the error
-//! is about half an ulp (the tests check it against `libm::exp`). Arguments outside the plain range
+//! is about half an ulp (the tests check it against `libm::exp` and correctly rounded reference
+//! values). Arguments outside the plain range
 //! (|x| ≥ 708, tiny or not finite) go to `libm::exp`, which handles overflow, underflow to
 //! subnormals and the special values.
 //!
