@@ -17,6 +17,9 @@
 pub mod error;
 pub use error::{LearnerError, Result};
 
+// sin/exp/log/… from portable-math for the whole program: the same bits on every x86-64 CPU.
+use portable_math as _;
+
 // Shared core.
 pub mod demo;
 pub mod derivatives;

@@ -28,6 +28,10 @@ pub mod model;
 pub mod pose;
 
 pub use arm::{Arm, UnknownArm, DOF, JOINT_SUFFIXES};
+
+// sin/cos/atan2/… from portable-math for the whole program: the same bits on every x86-64 CPU.
+use portable_math as _;
+
 pub use budget::{AttemptBudget, Budget, Clock, ClockBudget};
 pub use emulator::{Emulator, EmulatorConfig, JointCommand, JointMode, JointState, TeachTarget};
 pub use error::RobotError;
