@@ -453,19 +453,19 @@ mod tests {
     #[test]
     fn trials_run_from_request_to_final_status_per_task() {
         let evs: Vec<(&str, Vec<u8>)> = vec![
-            ("X", vec![]),                                             // 0
+            ("X", vec![]),                                                    // 0
             (ch::PLAN_REQUEST.name(), request(2, "a")),                       // 1: a#0
             (ch::PLAN_STATUS.name(), status(2, cdsp::PlanStatus::RUNNING)),   // 2
             (ch::PLAN_REQUEST.name(), request(2, "a")),                       // 3: goal moved, same trial
             (ch::PLAN_STATUS.name(), status(2, cdsp::PlanStatus::CONVERGED)), // 4
-            ("X", vec![]),                                             // 5
+            ("X", vec![]),                                                    // 5
             (ch::PLAN_REQUEST.name(), request(3, "a")),                       // 6: a#1, times out
-            ("X", vec![]),                                             // 7
+            ("X", vec![]),                                                    // 7
             (ch::PLAN_REQUEST.name(), request(4, "b")),                       // 8: b#0
             (ch::PLAN_STATUS.name(), status(3, cdsp::PlanStatus::FAILED)),    // 9: too late for plan 3
             (ch::PLAN_STATUS.name(), status(4, cdsp::PlanStatus::FAILED)),    // 10
             (ch::PLAN_REQUEST.name(), request(5, "b")),                       // 11: b#1, to the end
-            ("X", vec![]),                                             // 12
+            ("X", vec![]),                                                    // 12
         ];
         let mut s = TrialScanner::default();
         for (i, (c, d)) in evs.iter().enumerate() {

@@ -34,7 +34,7 @@ use anyhow::{bail, Context as _};
 use app::{App, Command};
 use ratatui::crossterm::event::{self, Event, KeyEventKind};
 use socket::{Received, ReceiverState, UdpmUrl};
-use spy_core::decode::{CompiledTypes, Decoder};
+use spy_core::decode::{CompiledTypes, Decoded, Decoder};
 use spy_core::expected::ExpectedRates;
 use spy_core::monitor::{Monitor, Options};
 use spy_core::Stamp;
@@ -65,16 +65,46 @@ pub struct SpyArgs {
     /// Receive buffer asked of the kernel for the spy's socket [bytes].
     #[arg(long, default_value_t = 32 << 20)]
     pub recv_buffer: usize,
+    /// Also decode the types defined by the .lcm files under DIR (recursively; repeatable); they
+    /// override compiled types of the same fingerprint (as `cdsp log cat --types`).
+    #[arg(long, value_name = "DIR")]
+    pub types: Vec<std::path::PathBuf>,
 }
 
-/// How payloads are decoded: the types compiled into this build.
-pub fn decoder() -> Box<dyn Decoder> {
-    Box::new(CompiledTypes)
+/// How payloads are decoded: the types of the `.lcm` files under `types` first (parsed at run
+/// time), then the types compiled into this build.
+pub fn decoder(types: &[std::path::PathBuf]) -> anyhow::Result<Box<dyn Decoder>> {
+    if types.is_empty() {
+        return Ok(Box::new(CompiledTypes));
+    }
+    let db = super::log::type_db(types)?;
+    let from_dirs = move |payload: &[u8]| match db.decode(payload) {
+        Ok(d) => Decoded::Message { type_name: d.type_name, value: d.value },
+        // Unknown here: the compiled types (a fallback that also names the fingerprint).
+        Err(lcm_typedb::DecodeError::UnknownFingerprint { found, .. }) => {
+            Decoded::UnknownType { fingerprint: found }
+        }
+        Err(e) => Decoded::Invalid {
+            type_name: None,
+            fingerprint: lcmtypes::wire::peek_fingerprint(payload).ok(),
+            error: e.to_string(),
+        },
+    };
+    Ok(Box::new(spy_core::decode::Layered { first: from_dirs, then: CompiledTypes }))
 }
 
-/// What rate each channel is expected to keep: the lab's periods.
+/// What rate each channel is expected to keep: the registry's channels that are periodic all
+/// session long (streams that run only while something happens, such as `POSE_COMMAND`, would
+/// warn whenever they rest).
 pub fn expected_rates() -> ExpectedRates {
-    ExpectedRates::lab()
+    use nodes::lab::registry::{Rate, CHANNELS};
+    let mut t = ExpectedRates::new();
+    for c in CHANNELS {
+        if let Rate::Periodic { period_us } = c.rate {
+            t.insert(c.name, std::time::Duration::from_micros(period_us.max(0) as u64));
+        }
+    }
+    t
 }
 
 static INTERRUPTED: AtomicBool = AtomicBool::new(false);
@@ -132,7 +162,7 @@ impl Session {
             history_us: (a.history * 1e6) as i64,
             ..Options::default()
         };
-        let monitor = Monitor::new(decoder(), expected_rates(), opts);
+        let monitor = Monitor::new(decoder(&a.types)?, expected_rates(), opts);
         eprintln!(
             "cdsp spy: listening on {url} (group {}, port {}), receive buffer {} bytes",
             parsed.group, parsed.port, recv_buffer
@@ -290,4 +320,51 @@ fn tui(s: &mut Session, duration: Option<f64>, history_s: f64) -> anyhow::Result
     })();
     ratatui::restore();
     result
+}
+
+#[cfg(test)]
+mod types_tests {
+    use super::*;
+    use lcmtypes::LcmMessage;
+
+    /// A `--types` directory overrides a compiled type by fingerprint: the same members under
+    /// another package and name (names are not hashed) decode as the directory's type; the rest
+    /// still decode with the compiled types.
+    #[test]
+    fn types_dir_types_come_first_then_the_compiled_ones() {
+        let dir = tempfile::tempdir().unwrap();
+        let src = std::fs::read_to_string(
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../lcmtypes/lcm/heartbeat_t.lcm"),
+        )
+        .unwrap()
+        .replace("package cdsp;", "package other;")
+        .replace("struct heartbeat_t", "struct beat_t");
+        std::fs::write(dir.path().join("beat_t.lcm"), src).unwrap();
+        let d = decoder(&[dir.path().to_path_buf()]).unwrap();
+        let hb = lcmtypes::cdsp::Heartbeat { node: "trainer".into(), ..Default::default() };
+        match d.decode(&hb.encode().unwrap()) {
+            Decoded::Message { type_name, value } => {
+                assert_eq!(type_name, "other.beat_t");
+                assert_eq!(value["node"], "trainer");
+            }
+            other => panic!("{other:?}"),
+        }
+        let clock = lcmtypes::cdsp::SimClock::new(5, 1);
+        match d.decode(&clock.encode().unwrap()) {
+            Decoded::Message { type_name, .. } => assert_eq!(type_name, "cdsp.sim_clock_t"),
+            other => panic!("{other:?}"),
+        }
+        assert!(matches!(d.decode(&[0x01; 12]), Decoded::UnknownType { .. }));
+        let bad = tempfile::tempdir().unwrap();
+        std::fs::write(bad.path().join("x.lcm"), "package p; struct s { int32_t }").unwrap();
+        assert!(decoder(&[bad.path().to_path_buf()]).is_err(), "a syntax error is refused");
+    }
+
+    #[test]
+    fn expected_rates_come_from_the_registry() {
+        let r = expected_rates();
+        assert_eq!(r.get("JOINT_STATE").map(|e| e.period), Some(std::time::Duration::from_millis(10)));
+        assert_eq!(r.get("HEARTBEAT_TRAINER").map(|e| e.period), Some(std::time::Duration::from_secs(1)));
+        assert_eq!(r.get("POSE_COMMAND").map(|e| e.period), None, "runs only while a plan runs");
+    }
 }
