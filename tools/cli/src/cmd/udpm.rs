@@ -62,7 +62,9 @@ impl UdpmUrl {
         let rest = url.strip_prefix("udpm://").ok_or_else(|| {
             let provider = url.split("://").next().unwrap_or(url);
             bad(format!(
-                "the doctor checks udpm:// URLs (multicast between processes and hosts); {provider}:// is not one"
+                "the {provider:?} provider: this command needs udpm:// (multicast between processes and \
+                 hosts; memq:// lives inside one process, a log is read with `cdsp log cat`); \
+                 {provider}:// is not one"
             ))
         })?;
         let (net, query) = rest.split_once('?').unwrap_or((rest, ""));
@@ -71,11 +73,13 @@ impl UdpmUrl {
             let (g, p) = net.split_once(':').unwrap_or((net, ""));
             group = g.parse().map_err(|_| bad(format!("{g:?} is not an IPv4 address")))?;
             if !p.is_empty() {
-                port = p.parse().map_err(|_| bad(format!("{p:?} is not a port (0 to 65535)")))?;
+                port = p.parse().map_err(|_| bad(format!("port {p:?} is not a port (0 to 65535)")))?;
             }
         }
         if !group.is_multicast() {
-            return Err(bad(format!("{group} is not a multicast group (224.0.0.0 to 239.255.255.255)")));
+            return Err(bad(format!(
+                "{group} is not an IPv4 multicast group (224.0.0.0 to 239.255.255.255)"
+            )));
         }
         let mut u = UdpmUrl { group, port, ttl: 0, recv_buf_size: None, unknown: Vec::new() };
         for kv in query.split('&').filter(|s| !s.is_empty()) {
@@ -471,7 +475,7 @@ mod tests {
         assert_eq!(UdpmUrl::parse("udpm://239.1.2.3").unwrap().port, 7667);
         for (bad, why) in [
             ("memq://", "memq:// is not one"),
-            ("udpm://10.0.0.1:7667", "not a multicast group"),
+            ("udpm://10.0.0.1:7667", "not an IPv4 multicast group"),
             ("udpm://239.1.2.3:70000", "not a port"),
             ("udpm://239.1.2.3:7667?ttl=300", "ttl=\"300\""),
             ("udpm://x:1", "not an IPv4"),

@@ -14,7 +14,7 @@
 //! spawn_receiver(open(&url, 16 << 20)?, Instant::now(), tx, state.clone())?;
 //! ```
 
-use anyhow::{bail, Context as _};
+use anyhow::Context as _;
 use socket2::{Domain, Protocol, Socket, Type};
 use spy_core::Stamp;
 use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4};
@@ -26,50 +26,8 @@ use std::time::{Duration, Instant};
 /// LCM's default URL (what `lcm_create(NULL)` uses when `LCM_DEFAULT_URL` is unset).
 pub const LCM_DEFAULT_URL: &str = "udpm://239.255.76.67:7667?ttl=0";
 
-/// The parts of a udpm URL the spy needs.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct UdpmUrl {
-    pub group: Ipv4Addr,
-    pub port: u16,
-    /// `recv_buf_size=N`, if given.
-    pub recv_buf_size: Option<usize>,
-}
-
-impl UdpmUrl {
-    /// `udpm://GROUP:PORT?options`; LCM's defaults for a missing group (239.255.76.67) or port
-    /// (7667).
-    pub fn parse(url: &str) -> anyhow::Result<UdpmUrl> {
-        let Some(rest) = url.strip_prefix("udpm://") else {
-            let provider = url.split("://").next().unwrap_or(url);
-            bail!(
-                "LCM URL {url:?}: `cdsp spy` reads udpm multicast with a socket of its own, and this is \
-                 the {provider:?} provider (memq:// lives inside one process; for a log use `cdsp log cat`)"
-            );
-        };
-        let (addr, query) = rest.split_once('?').unwrap_or((rest, ""));
-        let (host, port) = match addr.rsplit_once(':') {
-            Some((h, p)) => (
-                h,
-                p.parse::<u16>().with_context(|| format!("LCM URL {url:?}: port {p:?} is not a number"))?,
-            ),
-            None => (addr, 7667),
-        };
-        let group = if host.is_empty() { Ipv4Addr::new(239, 255, 76, 67) } else { host.parse()? };
-        if !group.is_multicast() {
-            bail!("LCM URL {url:?}: {group} is not an IPv4 multicast address (224.0.0.0/4)");
-        }
-        let mut recv_buf_size = None;
-        for kv in query.split('&').filter(|s| !s.is_empty()) {
-            if let Some(v) = kv.strip_prefix("recv_buf_size=") {
-                recv_buf_size = Some(
-                    v.parse()
-                        .with_context(|| format!("LCM URL {url:?}: recv_buf_size {v:?} is not a number"))?,
-                );
-            }
-        }
-        Ok(UdpmUrl { group, port, recv_buf_size })
-    }
-}
+/// The session URL, parsed as the doctor parses it (one parser of LCM's udpm URLs).
+pub use crate::cmd::udpm::UdpmUrl;
 
 /// A bound, joined socket and what the kernel granted it.
 pub struct SpySocket {
@@ -102,7 +60,7 @@ pub fn open(url: &UdpmUrl, want: usize) -> anyhow::Result<SpySocket> {
     let socket =
         Socket::new(Domain::IPV4, Type::DGRAM, Some(Protocol::UDP)).context("creating a UDP socket")?;
     socket.set_reuse_address(true).context("SO_REUSEADDR")?;
-    let want = want.max(url.recv_buf_size.unwrap_or(0)).min(i32::MAX as usize);
+    let want = want.max(url.recv_buf_size.unwrap_or(0) as usize).min(i32::MAX as usize);
     let fd = socket.as_raw_fd();
     if set_int_opt(fd, libc::SOL_SOCKET, libc::SO_RCVBUFFORCE, want as i32).is_err() {
         // Not root: the kernel caps SO_RCVBUF at net.core.rmem_max.
@@ -221,8 +179,8 @@ mod tests {
     fn urls_parse_with_lcms_defaults_and_refuse_other_providers() {
         let u = UdpmUrl::parse("udpm://239.255.76.67:7851?ttl=0&recv_buf_size=4194304").unwrap();
         assert_eq!(
-            u,
-            UdpmUrl { group: Ipv4Addr::new(239, 255, 76, 67), port: 7851, recv_buf_size: Some(4194304) }
+            (u.group, u.port, u.recv_buf_size),
+            (Ipv4Addr::new(239, 255, 76, 67), 7851, Some(4194304))
         );
         let d = UdpmUrl::parse("udpm://").unwrap();
         assert_eq!((d.group, d.port, d.recv_buf_size), (Ipv4Addr::new(239, 255, 76, 67), 7667, None));
