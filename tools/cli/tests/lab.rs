@@ -1,6 +1,7 @@
 //! `cdsp lab` end to end over udpm: every node its own process, `lcm-logger` recording, a reduced
 //! session (one task, few demos and trials). Two runs with the same seed must write the same
-//! report (wall-clock fields aside) and the same sequence of messages on every channel of both
+//! report (wall-clock fields aside) and the same sequence of messages on every channel (LCM's
+//! reserved `LCM_` ones aside) of both
 //! session logs, lcm-logger's `session.lcmlog` and the lockstep recorder's
 //! `session.recorded.lcmlog` (payloads compared, not receive times). The second run is started
 //! from the first one's `--print-spec` output with `--spec`, so the spec path gives the same
@@ -52,11 +53,18 @@ fn channels(out: &Path, log: &str) -> BTreeMap<String, Vec<Vec<u8>>> {
     };
     let mut m: BTreeMap<String, Vec<Vec<u8>>> = BTreeMap::new();
     for e in EventLog::open(out.join(log)).unwrap().read_all().unwrap() {
-        // Start-up handshakes depend on process start timing; everything from tick 0 on counts.
-        let skip = matches!(e.channel.as_str(), "SIM_ACK" | "LCM_LOGGER_PROBE" | "LCM_SELF_TEST")
-            || (e.channel == "SIM_CLOCK"
-                && lcmtypes::cdsp::SimClock::decode(&e.data).map(|c| c.tick < 0).unwrap_or(true));
-        if !skip {
+        // LCM's own traffic (its udpm self-test, the logger probe) is sent at times of each
+        // process's own; the rule `cdsp log diff` uses keeps it out. Everything else counts,
+        // the lockstep start-up included: its warm-up clocks travel on the ack URL.
+        if e.channel == "SIM_CLOCK" {
+            let c = lcmtypes::cdsp::SimClock::decode(&e.data).unwrap();
+            assert_ne!(
+                c.tick,
+                nodes::runtime::lockstep::WARMUP_TICK,
+                "{log}: a warm-up clock on the session URL"
+            );
+        }
+        if !(e.channel.starts_with("LCM_") || e.channel.starts_with("#!")) {
             m.entry(e.channel).or_default().push(mask(e.data));
         }
     }

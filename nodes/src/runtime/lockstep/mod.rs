@@ -35,8 +35,11 @@
 //! logger to watch them.
 //!
 //! Start-up barrier: before tick 0 the master repeats a warm-up clock ([`WARMUP_TICK`]) until all
-//! followers answered it, so no follower misses tick 0's messages. [`END_TICK`] tells followers
-//! the session is over.
+//! followers answered it, so no follower misses tick 0's messages. How many repeats that takes
+//! depends on start-up timing; on [`AckPath::Separate`] they therefore travel on the ack URL
+//! (each follower listens there through a short-lived LCM of its own until tick 0), so what a
+//! logger records on the session URL is the same on every run of a seed. [`END_TICK`] (sent
+//! three times) tells followers the session is over.
 //!
 //! The protocol's two roles are pure state machines in [`protocol`] ([`Follower`], [`Master`]: no
 //! LCM, no threads, no clock); [`transport`] wires them to a live [`Lcm`](crate::lcm::Lcm)

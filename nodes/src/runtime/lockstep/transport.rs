@@ -115,6 +115,17 @@ pub fn run_follower_host<N: Node>(
     channels.push(SIM_CLOCK_CHANNEL.to_owned());
     let mut f = Follower::new(host);
     let rx = subscribe_into(&lcm, &channels)?;
+    // On the separate path the master's warm-up clocks come on the ack URL (see `run_master_host`),
+    // heard through an LCM of their own that is dropped at tick 0: subscribing the ack LCM itself
+    // would make its socket receive every other follower's acks for the whole session.
+    let mut warmup = match acks {
+        AckPath::Shared => None,
+        AckPath::Separate(l) => {
+            let wl = Lcm::new(l.url())?;
+            let wrx = subscribe_into(&wl, &[SIM_CLOCK_CHANNEL.to_owned()])?;
+            Some((wl, wrx))
+        }
+    };
     let finish = |s: FollowerStep| -> Result<(), LockstepError> {
         publish_all(&lcm, &s.outputs)?;
         if let Some(p) = &hooks.status_file {
@@ -126,7 +137,17 @@ pub fn run_follower_host<N: Node>(
     let mut waiting_since: Option<Instant> = None;
     let result = (|| {
         while !stop.load(Ordering::Relaxed) && !f.ended() {
-            let Some(m) = next_message(&lcm, &rx, Duration::from_millis(100))? else {
+            if let Some((wl, wrx)) = &warmup {
+                if let Some(m) = next_message(wl, wrx, Duration::from_millis(5))? {
+                    if let Ok(c) = SimClock::decode(&m.data) {
+                        if c.tick == WARMUP_TICK {
+                            ack_lcm.publish(SIM_ACK_CHANNEL, &ack_msg(c.utime, WARMUP_TICK, &name, 0))?;
+                        }
+                    }
+                }
+            }
+            let wait = if warmup.is_some() { Duration::from_millis(20) } else { Duration::from_millis(100) };
+            let Some(m) = next_message(&lcm, &rx, wait)? else {
                 if let (Some(t0), Some(tick)) = (waiting_since, f.pending_tick()) {
                     if t0.elapsed() > MESSAGE_WAIT {
                         return Err(LockstepError::Incomplete {
@@ -141,6 +162,9 @@ pub fn run_follower_host<N: Node>(
             };
             if m.channel == SIM_CLOCK_CHANNEL {
                 let tick = SimClock::decode(&m.data).map(|c| (c.tick, c.utime)).ok();
+                if tick.is_some_and(|(t, _)| t >= 0) {
+                    warmup = None;
+                }
                 for s in f.on_clock(&m.data) {
                     finish(s)?;
                 }
@@ -281,11 +305,18 @@ pub fn run_master_host<N: Node>(
     };
     let wall0 = Instant::now();
     let result = (|| -> Result<(), LockstepError> {
-        // Barrier: repeat the warm-up clock until everyone is listening.
+        // Barrier: repeat the warm-up clock until everyone is listening. How many repeats that
+        // takes depends on start-up timing, so on the separate path they go on the ack URL: the
+        // session URL (what `lcm-logger` records) then carries the same messages on every run,
+        // from tick 0 on.
         let w = m.warmup_clock();
+        let warmup_lcm: &Lcm = match acks {
+            AckPath::Shared => &lcm,
+            AckPath::Separate(l) => l,
+        };
         let deadline = Instant::now() + opts.ack_timeout;
         while !m.all_acked() {
-            lcm.publish(&w.channel, &w.data)?;
+            warmup_lcm.publish(&w.channel, &w.data)?;
             let until = Instant::now() + Duration::from_millis(50);
             while let Some(x) = inbox.next(until.saturating_duration_since(Instant::now()))? {
                 feed(&mut m, x);
