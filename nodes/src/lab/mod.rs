@@ -51,6 +51,7 @@ pub mod generator;
 pub mod inproc;
 pub mod recorder;
 pub mod registry;
+pub mod replay;
 pub mod spec;
 pub mod tasks;
 pub mod trainer;

@@ -33,6 +33,9 @@ enum Command {
     Robot(cmd::robot::RobotCommand),
     /// The main job: the paper's Baxter tasks end to end on the emulated arm.
     Lab(cmd::lab::LabArgs),
+    /// Re-run one node on what it received in a session log and compare its outputs with the
+    /// recorded ones (exit 0 identical, 1 diverged, 2 error).
+    Replay(cmd::replay::ReplayArgs),
     /// Watch an LCM udpm session live: channels, rates, lost messages, node health.
     Spy(cmd::spy::SpyArgs),
     /// LCM preflight: multicast route, TTL, receive buffers, self-test, other traffic, clocks.
@@ -63,6 +66,14 @@ fn main() -> anyhow::Result<()> {
         Command::Robot(c) => cmd::robot::run(c),
         Command::Lab(a) => cmd::lab::run(a),
         Command::Spy(a) => cmd::spy::run(a),
+        Command::Replay(a) => match cmd::replay::run(a) {
+            Ok(true) => Ok(()),
+            Ok(false) => std::process::exit(1),
+            Err(e) => {
+                eprintln!("Error: {e:#}");
+                std::process::exit(2)
+            }
+        },
         Command::Netns(c) => cmd::netns_cmd::run(c).or_else(|e| {
             eprintln!("Error: {e:#}");
             std::process::exit(1)

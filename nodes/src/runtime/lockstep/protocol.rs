@@ -26,6 +26,9 @@ pub struct FollowerStep {
     pub utime: i64,
     /// What the node published (the ack is not included).
     pub outputs: Vec<Outgoing>,
+    /// How many messages of each channel were delivered, in delivery order (channels with none
+    /// left out).
+    pub delivered: Vec<(String, usize)>,
 }
 
 /// Channels that are never counted nor buffered: the protocol's own and LCM's start-up
@@ -151,6 +154,17 @@ impl<N: Node> Follower<N> {
         if latest.is_some_and(|t| clock.tick <= t) {
             return Vec::new();
         }
+        if latest.is_none() && clock.tick > 0 {
+            // Joining mid-session (a log cut out of one, a late start): the messages the clock
+            // counts beyond those already buffered were delivered before we came; the buffered
+            // ones are this tick's.
+            for (ch, &n) in clock.channels.iter().zip(&clock.counts) {
+                if self.subs.contains(ch) {
+                    let buffered = self.inbox.get(ch).map_or(0, VecDeque::len) as i64;
+                    self.delivered.insert(ch.clone(), (n - buffered).max(0));
+                }
+            }
+        }
         let mut steps = Vec::new();
         if self.pending.is_some() {
             let missing = self.missing();
@@ -183,11 +197,15 @@ impl<N: Node> Follower<N> {
         // Canonical order: by channel name; within a channel, arrival (= the publisher's) order.
         take.sort();
         let mut batch = Vec::new();
+        let mut delivered = Vec::new();
         for (ch, n) in take {
             let Some(q) = self.inbox.get_mut(&ch) else { continue };
             let n = n.min(q.len());
             batch.extend(q.drain(..n).map(|d| (ch.clone(), d)));
-            *self.delivered.entry(ch).or_default() += n as i64;
+            *self.delivered.entry(ch.clone()).or_default() += n as i64;
+            if n > 0 {
+                delivered.push((ch, n));
+            }
         }
         self.last_tick = Some(clock.tick);
         let mut outputs = self.host.advance_to(clock.utime);
@@ -196,7 +214,7 @@ impl<N: Node> Follower<N> {
         }
         // Timers are due "at" t too; advance again in case delivery came first (no-op otherwise).
         outputs.extend(self.host.advance_to(clock.utime));
-        FollowerStep { tick: clock.tick, utime: clock.utime, outputs }
+        FollowerStep { tick: clock.tick, utime: clock.utime, outputs, delivered }
     }
 }
 

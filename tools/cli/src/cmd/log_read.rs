@@ -171,7 +171,6 @@ impl<R: Read + Seek> LogReader<R> {
     }
 
     /// Every remaining event.
-    #[cfg(test)]
     pub fn read_all(&mut self) -> Result<Vec<(u64, LogEvent)>, LogReadError> {
         let mut v = Vec::new();
         while let Some(e) = self.next_event()? {
@@ -348,8 +347,7 @@ impl<R: Read + Seek> LogReader<R> {
 }
 
 /// Encodes one event in the log format (what `lcm_eventlog_write_event` writes, with the given
-/// event number). Used by tests to build damaged files byte by byte.
-#[cfg(test)]
+/// event number): `cdsp replay --out` writes with it, and tests build damaged files with it.
 pub fn encode_event(eventnum: i64, timestamp: i64, channel: &str, data: &[u8]) -> Vec<u8> {
     let mut v = Vec::with_capacity(28 + channel.len() + data.len());
     v.extend_from_slice(&EVENT_MARKER.to_be_bytes());

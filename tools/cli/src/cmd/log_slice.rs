@@ -19,12 +19,18 @@ use nodes::lcm::eventlog::EventLog;
 use std::path::PathBuf;
 
 /// Whether the events on `channel` from before a slice's window are carried into it: what a
-/// reader of the window needs from earlier in the session. The session's descriptions (type
-/// definitions on `CDSP_TYPE_CATALOG`, node configurations: channels named `*_TYPES`, `*_CONFIG`)
-/// and the state a node replaying the window needs (the models the generator drives with).
+/// reader of the window needs from earlier in the session. The session's descriptions (the
+/// registry's channels sent once at start: the type catalog, every node's `CONFIG_<NODE>`; and
+/// channels named `*_TYPES`, `*_CONFIG` by the same convention elsewhere) and the state a node
+/// replaying the window needs (the models the generator drives with): `cdsp replay` rebuilds a
+/// node from its configuration, so a slice must keep it.
 pub fn carried_over(channel: &str) -> bool {
-    const STATE: &[&str] = &[ch::POSE_MODEL.name(), lcmtypes::catalog::CHANNEL];
-    STATE.contains(&channel) || channel.ends_with("_TYPES") || channel.ends_with("_CONFIG")
+    let at_start = ch::CHANNELS.iter().any(|c| c.name == channel && matches!(c.rate, ch::Rate::AtStart));
+    at_start
+        || channel == ch::POSE_MODEL.name()
+        || channel == lcmtypes::catalog::CHANNEL
+        || channel.ends_with("_TYPES")
+        || channel.ends_with("_CONFIG")
 }
 
 /// `cdsp log slice` flags.
@@ -89,7 +95,8 @@ mod tests {
     fn descriptions_and_models_are_carried_streams_are_not() {
         assert!(carried_over("POSE_MODEL"));
         assert!(carried_over("DRIVER_CONFIG") && carried_over("SESSION_TYPES"));
-        for c in ["POSE_COMMAND", "JOINT_STATE", "SIM_CLOCK", "PLAN_REQUEST", "CONFIG"] {
+        assert!(carried_over("CONFIG_POSE_GENERATOR") && carried_over("CONFIG_BAXTER_DRIVER"));
+        for c in ["POSE_COMMAND", "JOINT_STATE", "SIM_CLOCK", "PLAN_REQUEST", "CONFIG", "HEARTBEAT_TRAINER"] {
             assert!(!carried_over(c), "{c}");
         }
     }

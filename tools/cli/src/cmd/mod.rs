@@ -19,6 +19,7 @@ pub mod log_slice;
 pub mod logdiff;
 pub mod netns;
 pub mod netns_cmd;
+pub mod replay;
 pub mod robot;
 pub mod spy;
 pub mod train;
