@@ -75,7 +75,11 @@ fn channels(out: &Path, log: &str) -> BTreeMap<String, Vec<Vec<u8>>> {
 fn reduced_lab_session_is_deterministic_and_succeeds() {
     let dir = tempfile::tempdir().unwrap();
     let (a, b) = (dir.path().join("a"), dir.path().join("b"));
-    let ra = lab(&REDUCED, &a, 7851);
+    // Both runs write into the same directory (then moved to a and b), as a user re-running a
+    // session would: the nodes' configurations name it, so the logs can match byte for byte.
+    let run = dir.path().join("run");
+    let ra = lab(&REDUCED, &run, 7851);
+    std::fs::rename(&run, &a).unwrap();
     let printed = Command::new(env!("CARGO_BIN_EXE_cdsp"))
         .arg("lab")
         .args(REDUCED)
@@ -85,7 +89,8 @@ fn reduced_lab_session_is_deterministic_and_succeeds() {
     assert!(printed.status.success());
     let spec = dir.path().join("s.toml");
     std::fs::write(&spec, &printed.stdout).unwrap();
-    let rb = lab(&["--spec", spec.to_str().unwrap()], &b, 7853);
+    let rb = lab(&["--spec", spec.to_str().unwrap()], &run, 7853);
+    std::fs::rename(&run, &b).unwrap();
     assert_eq!(ra, rb, "same seed, same report (flags and spec)");
     // The session ran from the spec it wrote, and every node said how it was set up.
     let ran = std::fs::read_to_string(a.join("session.toml")).unwrap();
@@ -108,7 +113,7 @@ fn reduced_lab_session_is_deterministic_and_succeeds() {
     assert_eq!(configs["trainer"]["seed"], 1002);
     assert_eq!(configs["demonstrator"]["seed"], 1);
     assert_eq!(configs["demonstrator"]["settings"]["demos_per_task"], 3);
-    assert_eq!(configs["trainer"]["settings"]["models"], a.join("models").display().to_string());
+    assert_eq!(configs["trainer"]["settings"]["models"], run.join("models").display().to_string());
     let t = &ra["tasks"][0];
     assert_eq!(t["trials"], 2);
     assert_eq!(t["successes"], 2, "{t}");
@@ -150,6 +155,23 @@ fn reduced_lab_session_is_deterministic_and_succeeds() {
                 vb.len()
             );
         }
+    }
+    // What a user runs: `cdsp log diff` finds the two same-seed sessions identical (LCM's own
+    // channels are out by its rule), and every node replays its run's log identically.
+    let diff = Command::new(env!("CARGO_BIN_EXE_cdsp"))
+        .args(["log", "diff"])
+        .args([a.join("session.lcmlog"), b.join("session.lcmlog")])
+        .output()
+        .unwrap();
+    assert_eq!(diff.status.code(), Some(0), "{}", String::from_utf8_lossy(&diff.stdout));
+    for node in ["baxter_driver", "demo_logger", "trainer", "pose_generator", "demonstrator"] {
+        let out = Command::new(env!("CARGO_BIN_EXE_cdsp"))
+            .args(["replay", a.join("session.lcmlog").to_str().unwrap(), "--node", node, "--json"])
+            .output()
+            .unwrap();
+        let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_default();
+        assert_eq!(out.status.code(), Some(0), "{node}: {r} {}", String::from_utf8_lossy(&out.stderr));
+        assert!(r["outputs_replayed"].as_u64() > Some(0) && r["outputs_replayed"] == r["outputs_recorded"], "{r}");
     }
     // Both logs describe their own types: the catalog comes before any node's message.
     for log in ["session.lcmlog", "session.recorded.lcmlog"] {

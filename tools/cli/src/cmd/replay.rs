@@ -242,8 +242,19 @@ fn replay(a: &ReplayArgs) -> anyhow::Result<Outcome> {
     published.insert(reg::heartbeat_of(node));
     published.insert(config_channel.clone());
     let host_channels = [reg::heartbeat_of(node), config_channel.clone()];
-    let skip_host = mid_session;
-    let compared = |ch: &str| filter.matches(ch) && !(skip_host && host_channels.iter().any(|h| h == ch));
+    // Why a channel is left out of the comparison, if it is.
+    let excluded = |ch: &str| -> Option<&'static str> {
+        if !filter.matches(ch) {
+            Some("not selected by --channel")
+        } else if changed && ch == config_channel {
+            Some("the node's configuration, changed by --set")
+        } else if mid_session && host_channels.iter().any(|h| h == ch) {
+            Some("a host message of a node replayed from mid-session (its timing and counters depend on the start)")
+        } else {
+            None
+        }
+    };
+    let compared = |ch: &str| excluded(ch).is_none();
 
     // A log that starts mid-session: what `cdsp log slice` carried over from before the window
     // (the models, ahead of the first tick) is state the node had, delivered before the first
@@ -354,11 +365,7 @@ fn replay(a: &ReplayArgs) -> anyhow::Result<Outcome> {
     let not_compared: serde_json::Map<String, Value> = not_compared
         .into_iter()
         .map(|(c, (r, p))| {
-            let why = if filter.matches(&c) {
-                "a host message of a node replayed from mid-session (its timing and counters depend on the start)"
-            } else {
-                "not selected by --channel"
-            };
+            let why = excluded(&c).unwrap_or("?");
             (c, json!({"recorded": r, "replayed": p, "why": why}))
         })
         .collect();
