@@ -130,6 +130,9 @@ pub struct TraceOptions {
     /// events are delivered first, in this order, at the first tick's time, outside the tick
     /// accounting (the models a generator drives with, carried into a slice).
     pub prelude: Vec<(u64, LogEvent)>,
+    /// Live replay: the node's clock when it started (its configuration message's `utime`).
+    /// It starts then, and events stamped earlier, which it cannot have received, are skipped.
+    pub start: Option<i64>,
 }
 
 /// Replays located events (`(position, event)`, from any reader with its own error type) into a
@@ -154,8 +157,15 @@ where
     match mode {
         ReplayMode::Live => {
             let mut host = host;
+            if let Some(t0) = opts.start {
+                let out = host.advance_to(t0);
+                t.emit(0, out);
+            }
             for ev in events {
                 let (pos, ev) = ev?;
+                if opts.start.is_some_and(|t0| ev.timestamp < t0) {
+                    continue;
+                }
                 if after(ev.timestamp) {
                     stopped_at_until = true;
                     break;

@@ -171,7 +171,10 @@ fn reduced_lab_session_is_deterministic_and_succeeds() {
             .unwrap();
         let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_default();
         assert_eq!(out.status.code(), Some(0), "{node}: {r} {}", String::from_utf8_lossy(&out.stderr));
-        assert!(r["outputs_replayed"].as_u64() > Some(0) && r["outputs_replayed"] == r["outputs_recorded"], "{r}");
+        assert!(
+            r["outputs_replayed"].as_u64() > Some(0) && r["outputs_replayed"] == r["outputs_recorded"],
+            "{r}"
+        );
     }
     // Both logs describe their own types: the catalog comes before any node's message.
     for log in ["session.lcmlog", "session.recorded.lcmlog"] {

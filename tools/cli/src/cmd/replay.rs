@@ -21,7 +21,7 @@
 
 use super::log_filter::ChannelFilter;
 use super::log_read::LogReader;
-use super::logdiff::{DiffOptions, Differ, Difference, Side};
+use super::logdiff::{DiffOptions, Differ, Difference, FieldPath, Side};
 use anyhow::{bail, Context as _};
 use lcmtypes::{cdsp, LcmMessage};
 use nodes::lab::registry::{self as reg, LabNode};
@@ -69,6 +69,13 @@ pub struct ReplayArgs {
     /// Compare only the outputs on channels whose whole name matches (repeatable).
     #[arg(long, value_name = "REGEX")]
     pub channel: Vec<String>,
+    /// Numbers within this absolute distance are equal (as `cdsp log diff --tolerance`).
+    #[arg(long, value_name = "X", default_value_t = 0.0)]
+    pub tolerance: f64,
+    /// Do not compare this field (repeatable; as `cdsp log diff --ignore-field`): for a live
+    /// log, `utime` (the logger's receive times are not the node's).
+    #[arg(long = "ignore-field", value_name = "PATH")]
+    pub ignore_field: Vec<String>,
     /// Replay what can be read of a damaged log (the skipped byte ranges go to stderr).
     #[arg(long)]
     pub lenient: bool,
@@ -185,6 +192,15 @@ fn replay(a: &ReplayArgs) -> anyhow::Result<Outcome> {
         bail!("--model: only the pose_generator drives with models (this is {})", node.name());
     }
     let filter = ChannelFilter::new(&a.channel)?;
+    if !(a.tolerance.is_finite() && a.tolerance >= 0.0) {
+        bail!("--tolerance {} must be a finite number ≥ 0", a.tolerance);
+    }
+    let ignore = a
+        .ignore_field
+        .iter()
+        .map(|p| FieldPath::parse(p).map_err(|e| anyhow::anyhow!("--ignore-field: {e}")))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let diff_opts = DiffOptions { tolerance: a.tolerance, ignore, ..DiffOptions::default() };
     if let Some(u) = a.until {
         anyhow::ensure!(u.is_finite(), "--until {u}: not a finite time");
     }
@@ -291,7 +307,8 @@ fn replay(a: &ReplayArgs) -> anyhow::Result<Outcome> {
     }
 
     let started = Instant::now();
-    let opts = TraceOptions { until, prelude };
+    let start = (mode == ReplayMode::Live).then_some(cfg.utime);
+    let opts = TraceOptions { until, prelude, start };
     let (run, subs) = setup.build(Run { events: inputs_events, mode, opts })?;
     let seconds = started.elapsed().as_secs_f64();
     if run.inputs.is_empty() {
@@ -305,7 +322,7 @@ fn replay(a: &ReplayArgs) -> anyhow::Result<Outcome> {
 
     // Compare: the k-th recorded message of a channel with the k-th replayed one.
     let stop_pos = run.stopped_at_until.then(|| run.outputs.last().map_or(0, |o| o.position));
-    let mut d = Differ::new(DiffOptions::default());
+    let mut d = Differ::new(diff_opts);
     let mut not_compared: BTreeMap<String, (u64, u64)> = BTreeMap::new();
     let mut n_recorded = 0u64;
     for (pos, ev) in recorded {
