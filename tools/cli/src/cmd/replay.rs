@@ -307,7 +307,13 @@ fn replay(a: &ReplayArgs) -> anyhow::Result<Outcome> {
     }
 
     let started = Instant::now();
-    let start = (mode == ReplayMode::Live).then_some(cfg.utime);
+    // A live node's configuration carries its wall clock at start; a configuration from another
+    // clock (a lockstep session's simulated time, in a log whose ticks were cut out) would make
+    // the replay run its timers across decades: then the node starts at the first event.
+    let span = inputs_events.first().zip(inputs_events.last()).map(|(f, l)| (f.1.timestamp, l.1.timestamp));
+    let start = (mode == ReplayMode::Live)
+        .then_some(cfg.utime)
+        .filter(|&t| span.is_some_and(|(f, l)| t >= f - 1_000_000 && t <= l));
     let opts = TraceOptions { until, prelude, start };
     let (run, subs) = setup.build(Run { events: inputs_events, mode, opts })?;
     let seconds = started.elapsed().as_secs_f64();
