@@ -2,7 +2,8 @@
 //! every `S_k ⪯ −εI` recomputed in f64, the paper's Eq. 37 with the implied `γ_o`, `M_o ≻ 0`,
 //! the κ-condition of `V`, `sym(A_q) ≻ 0` (so `det A_q ≠ 0`, Eq. 39), and rollouts from random
 //! far orientations (a quarter of them between 170° and 179.9°) and angular velocities that
-//! must all reach the goal at rest without leaving S³.
+//! must all reach the goal at rest without leaving S³; with a [`super::Settling`] requirement
+//! also the certified decay rate, the settling bound it implies and six settling rollouts.
 //!
 //! ```no_run
 //! # fn f(model: &learner::orientation::OrientationModel) {
@@ -12,6 +13,7 @@
 //! # }
 //! ```
 
+use super::model::axis_starts;
 use super::{CertificateOptions, OrientationModel};
 use crate::quat;
 use crate::sdp::{max_eig, min_eig};
@@ -57,6 +59,22 @@ pub struct OrientationCertificate {
     pub max_final_angle_rad: f64,
     /// Largest `|‖q‖ − 1|` seen in the certificate rollouts.
     pub max_norm_deviation: f64,
+    /// The certified decay rate `r` (1/s): the largest with `S_k + 2 r P ⪯ 0` for every `k`
+    /// (`P` the matrix of `V`), so `V̇ ≤ −2 r V`; ≤ 0 when none is certified.
+    #[serde(default)]
+    pub decay_rate: f64,
+    /// The certified settling time (s) of the model's [`Settling`] (5° to 1° without one):
+    /// `(ln(from/to) + ½ ln(p / (p − σ² λ_max(M_o⁻¹)))) / r`; none without a positive rate.
+    #[serde(default)]
+    pub settling_bound_s: Option<f64>,
+    /// The slowest of six rollouts from `from` off the goal at rest (turned about ± each axis)
+    /// until the angle stays within `to` (s); none if one is not within it after three times
+    /// the allowed time.
+    #[serde(default)]
+    pub settling_rollout_s: Option<f64>,
+    /// The settling time required (s), when the model was trained for one.
+    #[serde(default)]
+    pub settling_required_s: Option<f64>,
     /// Every check passed.
     pub ok: bool,
 }
@@ -85,9 +103,33 @@ impl OrientationCertificate {
         if !(c.max_norm_deviation < CERT_NORM_TOLERANCE) {
             fails.push(format!("norm drift {:e}", c.max_norm_deviation));
         }
+        if let Some(req) = c.settling_required_s {
+            match c.settling_bound_s {
+                Some(b) if b <= req => {}
+                Some(b) => fails.push(format!(
+                    "certified settling bound {b:.2} s (decay rate {:.3}/s) exceeds the required {req} s",
+                    c.decay_rate
+                )),
+                None => fails.push(format!(
+                    "no positive decay rate certified ({:.3e}/s), so no settling bound; {req} s required",
+                    c.decay_rate
+                )),
+            }
+            match c.settling_rollout_s {
+                Some(t) if t <= req => {}
+                Some(t) => {
+                    fails.push(format!("a settling rollout took {t:.2} s, more than the required {req} s"))
+                }
+                None => fails.push(format!("a settling rollout did not settle within {} s", 3.0 * req)),
+            }
+        }
         if fails.is_empty() {
+            let settling = match (c.settling_bound_s, c.settling_rollout_s) {
+                (Some(b), Some(t)) => format!("; settles within {b:.2} s (certified), {t:.2} s (rollouts)"),
+                _ => String::new(),
+            };
             format!(
-                "ok: max LMI eigenvalue {worst:.3e}, γ_o = {:.3e}, {}/{} starts converged ({} in the certified basin)",
+                "ok: max LMI eigenvalue {worst:.3e}, γ_o = {:.3e}, {}/{} starts converged ({} in the certified basin){settling}",
                 c.gamma_o, c.starts_converged, c.starts_total, c.starts_in_basin
             )
         } else {
@@ -113,6 +155,10 @@ pub(super) fn empty_certificate() -> OrientationCertificate {
         max_start_angle_deg: 0.0,
         max_final_angle_rad: 0.0,
         max_norm_deviation: 0.0,
+        decay_rate: 0.0,
+        settling_bound_s: None,
+        settling_rollout_s: None,
+        settling_required_s: None,
         ok: false,
     }
 }
@@ -131,6 +177,7 @@ impl OrientationModel {
             let d = DMatrix::from_diagonal(&eig.eigenvalues.map(|v| 1.0 / v.max(1e-300).sqrt()));
             &eig.eigenvectors * d * eig.eigenvectors.transpose()
         };
+        let mut s_all = Vec::with_capacity(self.k());
         for ak in &self.a {
             let aw = ak.slice((0, 0), (3, 3)).into_owned();
             let aq = ak.slice((0, 3), (3, 3)).into_owned();
@@ -143,6 +190,7 @@ impl OrientationModel {
             s.slice_mut((3, 0), (3, 3)).copy_from(&s12.transpose());
             s.slice_mut((3, 3), (3, 3)).copy_from(&s22);
             c.lmi_max_eig.push(max_eig(&s));
+            s_all.push(s);
             let lyap = aw.transpose() * m + m * &aw;
             // largest γ with lyap + γ M ⪯ 0: λ_min(−M^{-1/2} lyap M^{-1/2})
             let g = min_eig(&(-(&m_inv_sqrt * &lyap * &m_inv_sqrt)));
@@ -164,6 +212,7 @@ impl OrientationModel {
         }
         c.lyapunov_min_eig = min_eig(&pos);
         c.basin_level = std::f64::consts::PI.powi(2) * self.p * (1.0 - self.kappa);
+        self.check_settling(&s_all, &mut c);
 
         // rollouts
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x00c0_ffee);
@@ -200,13 +249,98 @@ impl OrientationModel {
             && c.lyapunov_min_eig >= -1e-9 * (1.0 + self.p)
             && c.a_q_sym_min_eig.iter().all(|&v| v > 0.0)
             && c.starts_converged == c.starts_total
-            && c.max_norm_deviation < CERT_NORM_TOLERANCE;
+            && c.max_norm_deviation < CERT_NORM_TOLERANCE
+            && c.settling_required_s.is_none_or(|req| {
+                c.settling_bound_s.is_some_and(|b| b <= req) && c.settling_rollout_s.is_some_and(|t| t <= req)
+            });
         c
+    }
+
+    /// The decay rate, the settling bound it certifies and the settling rollouts (fields of
+    /// [`OrientationCertificate`]), from the `S_k` of the coupled LMI.
+    fn check_settling(&self, s_all: &[DMatrix<f64>], c: &mut OrientationCertificate) {
+        let st = self.settling.unwrap_or_default();
+        c.settling_required_s = self.settling.map(|s| s.within_s);
+        // P, the matrix of V = xᵀPx; the rate is the smallest generalised eigenvalue of
+        // (−S_k, P), halved: λ_min(L⁻¹(−S_k)L⁻ᵀ) / 2 with P = LLᵀ.
+        let mut p_mat = DMatrix::zeros(6, 6);
+        p_mat.slice_mut((0, 0), (3, 3)).copy_from(&self.m_o);
+        for i in 0..3 {
+            p_mat[(i, 3 + i)] = -self.sigma;
+            p_mat[(3 + i, i)] = -self.sigma;
+            p_mat[(3 + i, 3 + i)] = self.p;
+        }
+        let from = st.from_deg.to_radians();
+        c.decay_rate = match p_mat.cholesky() {
+            Some(ch) => {
+                let l_inv = ch.l().try_inverse().unwrap_or_else(|| DMatrix::from_element(6, 6, f64::NAN));
+                let rates: Vec<f64> =
+                    s_all.iter().map(|s| 0.5 * min_eig(&(-(&l_inv * s * l_inv.transpose())))).collect();
+                // the settling region {V ≤ V0}, V0 = p‖e0‖² at rest: x = G u, ‖u‖ ≤ 1
+                let v0 = self.p * (0.5 * from).powi(2);
+                let g = l_inv.transpose() * v0.sqrt();
+                self.region_rate(&rates, &g)
+            }
+            None => f64::NEG_INFINITY,
+        };
+        // V ≥ (p − σ² λ_max(M_o⁻¹)) ‖e‖² for every ω, and V = p‖e‖² at rest.
+        let floor = self.p - self.sigma * self.sigma / min_eig(&self.m_o);
+        c.settling_bound_s = (c.decay_rate > 0.0 && floor > 0.0)
+            .then(|| ((st.from_deg / st.to_deg).ln() + 0.5 * (self.p / floor).ln()) / c.decay_rate);
+        let horizon = 3.0 * st.within_s;
+        let to = st.to_deg.to_radians();
+        let mut worst: f64 = 0.0;
+        for q0 in axis_starts(&self.q_g, from) {
+            worst = worst.max(self.time_within(&q0, &Vector3::zeros(), &self.q_g, to, horizon));
+        }
+        c.settling_rollout_s = worst.is_finite().then_some(worst);
     }
 
     /// One line saying which certificate checks failed (or that all passed).
     pub fn certificate_summary(&self) -> String {
         self.certificate.summary()
+    }
+}
+
+impl OrientationModel {
+    /// A decay rate certified on the region `{x = G u : ‖u‖ ≤ 1}` (`x = [ω; e]`), from the
+    /// components' own rates `r_k` (`S_k + 2 r_k P ⪯ 0`): for a threshold `ρ` among them, the
+    /// fast components `F = {k : r_k ≥ ρ}` have gating weight `H_F ≥ η` on the region, so
+    /// `V̇ ≤ −2 Σ h_k r_k V ≤ −2 ρ η V`; the best `ρ η` (at least `min_k r_k`, where `η = 1`).
+    ///
+    /// `η = 1 / (1 + Σ_{j∉F} w̄_j / w_F)`, with the Gaussian weights `w = π N(x; μ, Σ)` bounded
+    /// by the triangle inequality in each component's whitened coordinates: with `Σ = CCᵀ`,
+    /// `B = C⁻¹G`, `c = C⁻¹μ`, the Mahalanobis distance on the region lies in
+    /// `[‖c‖ − ‖B‖, ‖c‖ + ‖B‖]`; `w̄_j` uses the lower end, `w_F` (the largest lower bound of a
+    /// fast component's weight) the upper. (The gating lives in scaled coordinates; weight
+    /// ratios do not depend on the coordinates.)
+    fn region_rate(&self, rates: &[f64], g: &DMatrix<f64>) -> f64 {
+        let global = rates.iter().copied().fold(f64::INFINITY, f64::min);
+        // per component: (ln π − ½ ln|Σ|, ‖c‖, ‖B‖)
+        let mut comps = Vec::with_capacity(rates.len());
+        for kk in 0..rates.len() {
+            let mu = self.gmm.means[kk].rows(0, 6).into_owned();
+            let cov = self.gmm.covs[kk].slice((0, 0), (6, 6)).into_owned();
+            let Some(ch) = cov.cholesky() else { return global };
+            let Some(c_inv) = ch.l().try_inverse() else { return global };
+            let logdet = 2.0 * ch.l().diagonal().iter().map(|d| d.ln()).sum::<f64>();
+            let b_norm = (&c_inv * g).singular_values().max();
+            comps.push((self.gmm.priors[kk].ln() - 0.5 * logdet, (&c_inv * mu).norm(), b_norm));
+        }
+        let mut best = global;
+        for &rho in rates {
+            let fast: Vec<usize> = (0..rates.len()).filter(|&k| rates[k] >= rho).collect();
+            let ln_wf = fast
+                .iter()
+                .map(|&k| comps[k].0 - 0.5 * (comps[k].1 + comps[k].2).powi(2))
+                .fold(f64::NEG_INFINITY, f64::max);
+            let ratio: f64 = (0..rates.len())
+                .filter(|k| !fast.contains(k))
+                .map(|j| (comps[j].0 - 0.5 * (comps[j].1 - comps[j].2).max(0.0).powi(2) - ln_wf).exp())
+                .sum();
+            best = best.max(rho / (1.0 + ratio));
+        }
+        best
     }
 }
 

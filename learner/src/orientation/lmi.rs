@@ -21,12 +21,14 @@ use crate::error::{LearnerError, Result, SolverProblem};
 use crate::sdp::{min_eig, LinExpr, MatVar, SdpBuilder, SdpSettings, SymExpr, Var};
 use nalgebra::DMatrix;
 
-/// `S_k` as an affine expression of `A_k` (variables) and `p` (variable), `M` and `σ = 1` fixed.
-pub(super) fn s_of_a(ak: &MatVar, p: Var, m: &DMatrix<f64>) -> SymExpr {
+/// `S_k + 2 r P` as an affine expression of `A_k` (variables) and `p` (variable), `M`, `σ = 1`
+/// and the scaled decay rate `rate` (`r τ`) fixed; `P = [[M, −I], [−I, p I]]` is the matrix of
+/// `V`, so `S_k + 2 r P ⪯ −εI` for every `k` gives `V̇ ≤ −2 r V` (`rate = 0`: the plain `S_k`).
+pub(super) fn s_of_a(ak: &MatVar, p: Var, m: &DMatrix<f64>, rate: f64) -> SymExpr {
     SymExpr::from_fn(6, |r, c| {
         let mut e = LinExpr::default();
         if c < 3 {
-            // S11 = M Aω + Aωᵀ M + I
+            // S11 = M Aω + Aωᵀ M + I  (+ 2r M)
             for l in 0..3 {
                 e.add_term(ak.var(l, c).unwrap(), m[(r, l)]);
                 e.add_term(ak.var(l, r).unwrap(), m[(l, c)]);
@@ -34,8 +36,9 @@ pub(super) fn s_of_a(ak: &MatVar, p: Var, m: &DMatrix<f64>) -> SymExpr {
             if r == c {
                 e.constant += 1.0;
             }
+            e.constant += 2.0 * rate * m[(r, c)];
         } else if r < 3 {
-            // S12 = M Aq − Aωᵀ − (p/2) I
+            // S12 = M Aq − Aωᵀ − (p/2) I  (− 2r I)
             let j = c - 3;
             for l in 0..3 {
                 e.add_term(ak.var(l, 3 + j).unwrap(), m[(r, l)]);
@@ -43,12 +46,16 @@ pub(super) fn s_of_a(ak: &MatVar, p: Var, m: &DMatrix<f64>) -> SymExpr {
             e.add_term(ak.var(j, r).unwrap(), -1.0);
             if r == j {
                 e.add_term(p, -0.5);
+                e.constant -= 2.0 * rate;
             }
         } else {
-            // S22 = −(Aq + Aqᵀ)
+            // S22 = −(Aq + Aqᵀ)  (+ 2r p I)
             let (i, j) = (r - 3, c - 3);
             e.add_term(ak.var(i, 3 + j).unwrap(), -1.0);
             e.add_term(ak.var(j, 3 + i).unwrap(), -1.0);
+            if i == j && rate != 0.0 {
+                e.add_term(p, 2.0 * rate);
+            }
         }
         e
     })
@@ -60,6 +67,7 @@ pub(super) fn a_step(
     hs: &[Vec<f64>],
     m: &DMatrix<f64>,
     a_nom: &DMatrix<f64>,
+    rates: &[f64],
     opts: &OrientationOptions,
 ) -> Result<(Vec<DMatrix<f64>>, f64)> {
     let k = hs[0].len();
@@ -95,8 +103,8 @@ pub(super) fn a_step(
         let center: Vec<f64> = a_nom.iter().copied().collect();
         b.add_prox(&vars, &center, lambda.max(1e-12));
     }
-    for av in avars.iter().filter(|_| opts.lmi) {
-        let mut s = s_of_a(av, p, m);
+    for (av, &rate) in avars.iter().zip(rates).filter(|_| opts.lmi) {
+        let mut s = s_of_a(av, p, m, rate);
         s.add_identity(opts.epsilon);
         b.add_nsd(s);
     }
@@ -112,10 +120,11 @@ pub(super) fn a_step(
 }
 
 /// The metric step: with `A_k` fixed, the `M ≻ 0`, `p` that maximise the margin of every
-/// `S_k` (bounded so the program is compact). Keeps the current `A_k` feasible with room to
-/// move in the next A-step.
+/// `S_k + 2 r P` (bounded so the program is compact; `rate` = `r τ`). Keeps the current `A_k`
+/// feasible with room to move in the next A-step.
 pub(super) fn metric_step(
     a: &[DMatrix<f64>],
+    rates: &[f64],
     opts: &OrientationOptions,
     settings: &SdpSettings,
 ) -> Result<(DMatrix<f64>, f64)> {
@@ -123,7 +132,7 @@ pub(super) fn metric_step(
     let m = b.sym_var(3);
     let p = b.scalar_var();
     let t = b.scalar_var();
-    for ak in a {
+    for (ak, &rate) in a.iter().zip(rates) {
         let s = SymExpr::from_fn(6, |r, c| {
             let mut e = LinExpr::default();
             if c < 3 {
@@ -131,6 +140,9 @@ pub(super) fn metric_step(
                     // (M Aω)_{rc} = Σ_l M_{rl} Aω_{lc};  (Aωᵀ M)_{rc} = Σ_l Aω_{lr} M_{lc}
                     e.add_term(m.var(r, l), ak[(l, c)]);
                     e.add_term(m.var(l, c), ak[(l, r)]);
+                }
+                if rate != 0.0 {
+                    e.add_term(m.var(r, c), 2.0 * rate);
                 }
                 if r == c {
                     e.constant += 1.0 + opts.epsilon;
@@ -144,12 +156,16 @@ pub(super) fn metric_step(
                 e.constant -= ak[(j, r)];
                 if r == j {
                     e.add_term(p, -0.5);
+                    e.constant -= 2.0 * rate;
                 }
             } else {
                 let (i, j) = (r - 3, c - 3);
                 e.constant -= ak[(i, 3 + j)] + ak[(j, 3 + i)];
                 if i == j {
                     e.constant += opts.epsilon;
+                    if rate != 0.0 {
+                        e.add_term(p, 2.0 * rate);
+                    }
                 }
             }
             e

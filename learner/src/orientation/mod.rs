@@ -92,5 +92,5 @@ mod train;
 pub use certificate::{OrientationCertificate, CERT_NORM_TOLERANCE};
 pub use file::{FORMAT, VERSION};
 pub use model::{ConvergenceRun, OrientationModel};
-pub use options::{CertificateOptions, OrientationOptions};
+pub use options::{CertificateOptions, OrientationOptions, Settling};
 pub use train::{train, train_unchecked};

@@ -14,7 +14,7 @@
 //! # }
 //! ```
 
-use super::OrientationCertificate;
+use super::{OrientationCertificate, Settling};
 use crate::error::Result;
 use crate::gmm::{Gating, Gmm};
 use crate::orientation_demo::OrientationTrajectory;
@@ -52,6 +52,10 @@ pub struct OrientationModel {
     pub cost: f64,
     /// Eq. 44 at the end of the paper's fit, before the trajectory refinement.
     pub eq44_cost: f64,
+    /// The settling requirement it was trained (and is certified) for; none in files written
+    /// before it existed.
+    #[serde(default)]
+    pub settling: Option<Settling>,
     /// The certificate computed after training.
     pub certificate: OrientationCertificate,
     #[serde(skip)]
@@ -206,19 +210,35 @@ impl OrientationModel {
 
     /// The slowest time (s) from `from` rad off `q_g`, at rest, to within `to` rad and at rest
     /// ([`OrientationModel::run_to_convergence`]), over starts turned about ± each axis;
-    /// infinite if one takes longer than `horizon`. The certificate promises convergence, not a
-    /// rate: this says how long the last degrees take.
+    /// infinite if one takes longer than `horizon`.
     pub fn settling_time(&self, q_g: &Quat, from: f64, to: f64, horizon: f64) -> f64 {
         let mut worst: f64 = 0.0;
-        for i in 0..6 {
-            let mut axis = Vector3::zeros();
-            axis[i / 2] = if i % 2 == 0 { 1.0 } else { -1.0 };
-            // exp takes half the rotation angle.
-            let q0 = quat::exp(&(axis * (0.5 * from))) * *q_g;
+        for q0 in axis_starts(q_g, from) {
             let r = self.run_to_convergence(&q0, &Vector3::zeros(), q_g, horizon, to);
             worst = worst.max(if r.converged { r.time } else { f64::INFINITY });
         }
         worst
+    }
+
+    /// The time (s) after which the rotation angle to `q_g` stays below `to` (rad), integrating
+    /// from `q0`, `ω0` for `horizon` s; infinite if it is not below `to` at the horizon. This is
+    /// what [`Settling`] bounds (the angle only: the lab's convergence test looks at the pose).
+    pub fn time_within(&self, q0: &Quat, omega0: &Vector3<f64>, q_g: &Quat, to: f64, horizon: f64) -> f64 {
+        let h = self.max_step().min(self.time_scale / 200.0);
+        let (mut q, mut w) = (*q0, *omega0);
+        let (mut t, mut last_out) = (0.0, 0.0);
+        while t < horizon {
+            if 2.0 * quat::error(q_g, &q).norm() >= to {
+                last_out = t;
+            }
+            self.step(&mut q, &mut w, q_g, h);
+            t += h;
+        }
+        if 2.0 * quat::error(q_g, &q).norm() >= to {
+            return f64::INFINITY;
+        }
+        // the crossing lies in the step after the last sample outside
+        last_out + h
     }
 
     /// Integrate until the goal is reached at rest (angle < `tol`, `‖ω‖τ < tol`) or `horizon` s.
@@ -267,4 +287,17 @@ impl OrientationModel {
             v_prev = v;
         }
     }
+}
+
+/// Starts `from` rad off `q_g` turned about ± each axis (the six rest starts of the settling
+/// checks).
+pub(super) fn axis_starts(q_g: &Quat, from: f64) -> Vec<Quat> {
+    (0..6)
+        .map(|i| {
+            let mut axis = Vector3::zeros();
+            axis[i / 2] = if i % 2 == 0 { 1.0 } else { -1.0 };
+            // exp takes half the rotation angle.
+            quat::exp(&(axis * (0.5 * from))) * *q_g
+        })
+        .collect()
 }

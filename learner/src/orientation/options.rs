@@ -40,8 +40,44 @@ pub struct OrientationOptions {
     /// Enforce the contraction LMIs (always, except in ablation studies: without them the
     /// fit is plain least squares and the certificate usually fails).
     pub lmi: bool,
+    /// The settling requirement (a floor on the certified decay rate, see [`Settling`]); none:
+    /// convergence is certified, not its speed (the paper's Theorem 4).
+    pub settling: Option<Settling>,
     /// Certificate rollouts.
     pub certificate: CertificateOptions,
+}
+
+/// A certified settling time: from `from_deg` off the goal at rest, the rotation angle to the
+/// goal is below `to_deg` after at most `within_s` seconds and stays below it.
+///
+/// Training imposes the decay-rate floor `S_k + 2 r P ⪯ −εI` on every component (module docs of
+/// [`crate::orientation`]), so that `V̇ ≤ −2 r V` everywhere, with
+/// `r = (ln(from/to) + ½ ln(1/(1−κ))) / within_s`: `V` at rest is `p‖e‖²` and, by the
+/// κ-condition, `V ≥ (1−κ) p ‖e‖²`, so the angle is at most `from · e^{−rt} / √(1−κ)`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Settling {
+    /// Initial rotation angle to the goal, degrees (at rest).
+    pub from_deg: f64,
+    /// Rotation angle to reach and stay within, degrees.
+    pub to_deg: f64,
+    /// The time allowed, s.
+    pub within_s: f64,
+}
+
+impl Default for Settling {
+    /// 5° to 1° within 4 s (the lab's success tolerance is 2°, its convergence report 1°; a
+    /// pouring demonstration lasts about 6 s).
+    fn default() -> Self {
+        Settling { from_deg: 5.0, to_deg: 1.0, within_s: 4.0 }
+    }
+}
+
+impl Settling {
+    /// The decay rate `r` (1/s) of `V̇ ≤ −2 r V` that guarantees this settling for any model
+    /// meeting the κ-condition with `kappa`.
+    pub fn required_rate(&self, kappa: f64) -> f64 {
+        ((self.from_deg / self.to_deg).ln() + 0.5 * (1.0 / (1.0 - kappa)).ln()) / self.within_s
+    }
 }
 
 impl Default for OrientationOptions {
@@ -59,6 +95,7 @@ impl Default for OrientationOptions {
             prox: 1e-6,
             lmi: true,
             refine_iterations: 3,
+            settling: Some(Settling::default()),
             certificate: CertificateOptions::default(),
         }
     }
@@ -92,6 +129,12 @@ impl Default for CertificateOptions {
     }
 }
 
+/// The decay rate the LMIs impose in time scaled by `tau` (`r τ`; 0 without a settling
+/// requirement).
+pub(super) fn scaled_rate(o: &OrientationOptions, tau: f64) -> f64 {
+    o.settling.map_or(0.0, |s| s.required_rate(o.kappa) * tau)
+}
+
 /// Refuse settings the learner or its certificate cannot work with.
 pub(super) fn check_options(o: &OrientationOptions) -> Result<()> {
     let bad = |setting, value: &dyn std::fmt::Display, expected: &str| {
@@ -108,6 +151,19 @@ pub(super) fn check_options(o: &OrientationOptions) -> Result<()> {
     }
     if !(o.prox >= 0.0) {
         return bad("orientation prox", &o.prox, "a ridge weight >= 0");
+    }
+    if let Some(st) = &o.settling {
+        let expected = "0 < to_deg < from_deg < 180 and within_s > 0 (all finite)";
+        if !(st.to_deg > 0.0 && st.from_deg > st.to_deg && st.from_deg < 180.0) {
+            return bad(
+                "orientation settling from_deg/to_deg",
+                &format!("{}/{}", st.from_deg, st.to_deg),
+                expected,
+            );
+        }
+        if !(st.within_s > 0.0 && st.within_s.is_finite()) {
+            return bad("orientation settling within_s", &st.within_s, expected);
+        }
     }
     if o.certificate.starts == 0 {
         return bad("orientation certificate starts", &o.certificate.starts, "at least 1");

@@ -142,6 +142,7 @@ pub(super) fn refine(
     p0: f64,
     m: &DMatrix<f64>,
     tau: f64,
+    rates: &[f64],
     opts: &OrientationOptions,
 ) -> Result<(Vec<DMatrix<f64>>, f64)> {
     let k = a0.len();
@@ -190,8 +191,8 @@ pub(super) fn refine(
                 b.add_ls_row_dense(&vars, row, target, 1.0);
             }
             b.add_prox(&vars, &theta, (mu * jtj_trace / nv as f64).max(1e-12));
-            for av in &avars {
-                let mut s = s_of_a(av, pv, m);
+            for (av, &rate) in avars.iter().zip(rates) {
+                let mut s = s_of_a(av, pv, m, rate);
                 s.add_identity(opts.epsilon);
                 b.add_nsd(s);
             }

@@ -14,7 +14,7 @@
 
 use super::certificate::empty_certificate;
 use super::lmi::{a_step, metric_step};
-use super::options::check_options;
+use super::options::{check_options, scaled_rate};
 use super::refine::refine;
 use super::{OrientationModel, OrientationOptions, FORMAT, VERSION};
 use crate::error::{DemoProblem, LearnerError, Result};
@@ -119,22 +119,26 @@ pub fn train_unchecked(demos: &[OrientationDemo], opts: &OrientationOptions) -> 
         })
         .collect();
 
-    // Nominal isotropic model ω̇' = −c ω' + b e fitted by least squares, made feasible; the
-    // ridge pulls unvisited directions of every A_k toward it.
-    let (c0, b0) = nominal_gains(&data);
-    let mut m = DMatrix::<f64>::identity(3, 3);
+    // Nominal isotropic model ω̇' = −c ω' + b e fitted by least squares, made feasible with an
+    // isotropic metric that certifies the decay-rate floor; the ridge pulls unvisited
+    // directions of every A_k toward it.
+    let rate = scaled_rate(opts, tau);
+    let rates = vec![rate; k];
+    let (c_ls, b_ls) = nominal_gains(&data);
+    let nom = Isotropic::certified(c_ls, b_ls, rate, opts.kappa);
+    let mut m = DMatrix::<f64>::identity(3, 3) * nom.m;
     let mut a_nom = DMatrix::zeros(3, 6);
     for i in 0..3 {
-        a_nom[(i, i)] = -c0;
-        a_nom[(i, 3 + i)] = b0;
+        a_nom[(i, i)] = -nom.c;
+        a_nom[(i, 3 + i)] = nom.b;
     }
     // Initial feasible point for the alternation (every A_k = nominal).
     let mut a: Vec<DMatrix<f64>> = vec![a_nom.clone(); k];
     let mut cost = ls_cost(&data, &hs, &a);
-    let mut p = 2.0 * (b0 + c0);
+    let mut p = nom.p;
     let settings = SdpSettings::default();
     for _ in 0..opts.alternations {
-        match a_step(&data, &hs, &m, &a_nom, opts) {
+        match a_step(&data, &hs, &m, &a_nom, &rates, opts) {
             Ok((a_new, p_new)) => {
                 let c_new = ls_cost(&data, &hs, &a_new);
                 if c_new <= cost {
@@ -150,7 +154,7 @@ pub fn train_unchecked(demos: &[OrientationDemo], opts: &OrientationOptions) -> 
                 break;
             }
         }
-        match metric_step(&a, opts, &settings) {
+        match metric_step(&a, &rates, opts, &settings) {
             Ok((m_new, p_new)) => {
                 m = m_new;
                 p = p_new;
@@ -161,7 +165,7 @@ pub fn train_unchecked(demos: &[OrientationDemo], opts: &OrientationOptions) -> 
 
     let eq44_cost = cost;
     if opts.refine_iterations > 0 && opts.lmi {
-        let (a_ref, p_ref) = refine(demos, &gating, &a, p, &m, tau, opts)?;
+        let (a_ref, p_ref) = refine(demos, &gating, &a, p, &m, tau, &rates, opts)?;
         a = a_ref;
         p = p_ref;
         cost = ls_cost(&data, &hs, &a);
@@ -197,6 +201,7 @@ pub fn train_unchecked(demos: &[OrientationDemo], opts: &OrientationOptions) -> 
         q_g: demos[0].goal(),
         cost: cost / (tau.powi(4)),
         eq44_cost: eq44_cost / (tau.powi(4)),
+        settling: opts.settling,
         certificate: empty_certificate(),
         gating: None,
     };
@@ -205,8 +210,8 @@ pub fn train_unchecked(demos: &[OrientationDemo], opts: &OrientationOptions) -> 
     Ok(model)
 }
 
-/// Least-squares `ω̇' ≈ −c ω' + b e` over all samples and axes, then pushed into the
-/// feasible region of the isotropic certificate (`c > ½`, `b > 0` with `M = I`, `p = 2(b+c)`).
+/// Least-squares `ω̇' ≈ −c ω' + b e` over all samples and axes (scaled units); `(1, 1)` when
+/// the data do not determine both.
 fn nominal_gains(data: &DMatrix<f64>) -> (f64, f64) {
     let (mut sww, mut swe, mut see, mut swy, mut sey) = (0.0, 0.0, 0.0, 0.0, 0.0);
     for i in 0..data.nrows() {
@@ -220,21 +225,52 @@ fn nominal_gains(data: &DMatrix<f64>) -> (f64, f64) {
         }
     }
     let det = sww * see - swe * swe;
-    let (mut c, mut b) = if det.abs() > 1e-12 * (sww * see).max(1e-300) {
+    if det.abs() > 1e-12 * (sww * see).max(1e-300) {
         // y ≈ -c w + b e
         let aw = (swy * see - sey * swe) / det;
         let ae = (sey * sww - swy * swe) / det;
         (-aw, ae)
     } else {
         (1.0, 1.0)
-    };
-    if !(c.is_finite()) || c < 1.0 {
-        c = 1.0;
     }
-    if !(b.is_finite()) || b < 0.5 {
-        b = 0.5;
+}
+
+/// An isotropic model `A = [−c I, b I]` with the metric `M = m I`, `p` (scaled units, `σ = 1`)
+/// that satisfies the certificate with the decay-rate floor: `S + 2 r P ⪯ −εI` and the
+/// κ-condition, for any rate `r ≥ 0`. It starts the alternation, so the programs are never
+/// infeasible whatever the demonstrations.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(super) struct Isotropic {
+    /// Damping `c` (`A_ω = −c I`).
+    pub c: f64,
+    /// Stiffness `b` (`A_q = b I`).
+    pub b: f64,
+    /// `M = m I`.
+    pub m: f64,
+    /// `p` of `V`.
+    pub p: f64,
+}
+
+impl Isotropic {
+    /// The least-squares gains `(c0, b0)` raised until the rate `r` is certified.
+    ///
+    /// Per axis, with `p = 2(m b + c − 2r)` the off-diagonal of `S + 2rP` vanishes and its
+    /// diagonal is `(1 − 2m(c − r), −b(2 − 4rm) + 4r(c − 2r))`. With `m = min(1, 1/(4r))`,
+    /// `c ≥ r + 1/m` makes the first ≤ −1; `b ≥ 8r(c − 2r)/(2 − 4rm)` makes the second
+    /// ≤ −b/2 (and `b ≥ ½`); `c − 2r ≥ 3/(4m)` then gives `pm ≥ 3/2 + 2m²b`, and
+    /// `b ≥ (1.1/κ − 3/2)/(2m²)` the κ-condition `κ p m ≥ 1.1`. At `r = 0` this is `m = 1`,
+    /// `c ≥ 1`, `b ≥ ½`, `p = 2(b + c)`.
+    pub fn certified(c0: f64, b0: f64, rate: f64, kappa: f64) -> Isotropic {
+        let r = rate.max(0.0);
+        let m = if r > 0.25 { 1.0 / (4.0 * r) } else { 1.0 };
+        let finite = |x: f64, fallback: f64| if x.is_finite() { x } else { fallback };
+        let c = finite(c0, 1.0).max(r + 1.0 / m);
+        let b = finite(b0, 0.5)
+            .max(0.5)
+            .max(8.0 * r * (c - 2.0 * r) / (2.0 - 4.0 * r * m))
+            .max((1.1 / kappa - 1.5) / (2.0 * m * m));
+        Isotropic { c, b, m, p: 2.0 * (m * b + c - 2.0 * r) }
     }
-    (c, b)
 }
 
 fn ls_cost(data: &DMatrix<f64>, hs: &[Vec<f64>], a: &[DMatrix<f64>]) -> f64 {
@@ -305,4 +341,41 @@ fn consistent_gmm(g: &Gmm, a_scaled: &[DMatrix<f64>], tau: f64) -> Result<Gmm> {
         covs.push((&c9 + c9.transpose()) * 0.5);
     }
     Gmm::new(g.priors.clone(), means, covs)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sdp::{max_eig, min_eig};
+
+    /// `S + 2rP` and `P` of one axis of an isotropic model (scaled units, σ = 1).
+    fn lmi_of(n: &Isotropic, r: f64) -> (DMatrix<f64>, DMatrix<f64>) {
+        let s = DMatrix::from_row_slice(
+            2,
+            2,
+            &[1.0 - 2.0 * n.m * n.c, n.m * n.b + n.c - 0.5 * n.p, 0.0, -2.0 * n.b],
+        );
+        let s = DMatrix::from_row_slice(2, 2, &[s[(0, 0)], s[(0, 1)], s[(0, 1)], s[(1, 1)]]);
+        let p = DMatrix::from_row_slice(2, 2, &[n.m, -1.0, -1.0, n.p]);
+        (&s + &p * (2.0 * r), p)
+    }
+
+    #[test]
+    fn the_isotropic_start_certifies_any_rate() {
+        for &r in &[0.0, 0.1, 0.25, 0.3, 1.0, 3.4, 10.0, 50.0] {
+            for &(c0, b0) in &[(0.0, 0.0), (1.0, 1.0), (40.0, 0.01), (0.01, 400.0), (f64::NAN, f64::INFINITY)]
+            {
+                for &kappa in &[0.05, 0.3, 0.7, 0.74] {
+                    let n = Isotropic::certified(c0, b0, r, kappa);
+                    let (lmi, p) = lmi_of(&n, r);
+                    assert!(max_eig(&lmi) <= -0.25, "r {r} c0 {c0} b0 {b0}: {n:?} λ_max {}", max_eig(&lmi));
+                    // [[M, −I], [−I, κpI]] ⪰ 0 ⇔ κ p m ≥ 1
+                    assert!(kappa * n.p * n.m >= 1.0, "κ-condition, r {r}: {n:?}");
+                    assert!(min_eig(&p) > 0.0);
+                }
+            }
+        }
+        // at r = 0 it is the plain least-squares start pushed to c ≥ 1, b ≥ ½, p = 2(b + c)
+        assert_eq!(Isotropic::certified(3.0, 2.0, 0.0, 0.7), Isotropic { c: 3.0, b: 2.0, m: 1.0, p: 10.0 });
+    }
 }

@@ -14,6 +14,7 @@ use super::registry as reg;
 use crate::runtime::{Context, Node, TimerId};
 use crate::NodeError;
 use lcmtypes::cdsp;
+use learner::orientation::Settling;
 use learner::pose::{PoseDemo, PoseModel, PoseOptions};
 use learner::quat::Quat;
 use std::collections::BTreeMap;
@@ -159,8 +160,9 @@ impl Trainer {
     }
 
     /// The learner settings for a request.
-    fn options(req: &cdsp::TrainRequest) -> PoseOptions {
+    pub fn options(req: &cdsp::TrainRequest) -> PoseOptions {
         let mut opts = PoseOptions::default();
+        opts.orientation.settling = Some(ORIENTATION_SETTLING);
         // The metric-search model (`Refine::Trajectory`), not the learner's default gradient +
         // warp: in the default lab session (with the block-assembly geometry before 2026-12-15)
         // the gradient-refined block-assembly model took two trials into the wrist-roll limit
@@ -274,18 +276,7 @@ impl Node for Trainer {
             Ok((model, hash)) => {
                 self.trained += 1;
                 self.last = format!("{} → {}", req.task, &hash[..12.min(hash.len())]);
-                let settle = orientation_settling_s(&model);
-                let mut note = if settle.is_finite() {
-                    format!(
-                        "certified and published; orientation settles from 5° to 1° in up to {settle:.1} s"
-                    )
-                } else {
-                    format!("certified and published; orientation settles from 5° to 1° only after more than {SETTLING_HORIZON_S} s")
-                };
-                if settle > SLOW_SETTLING_S {
-                    note += ": slow, trials may time out; more or other demonstrations may help";
-                    tracing::warn!(task = req.task, "{note}");
-                }
+                let note = format!("certified and published; {}", settling_note(&model));
                 let st = Self::status(&req, now, cdsp::TrainStatus::DONE, 1.0, note, hash);
                 ctx.publish(&reg::TRAIN_STATUS, &st)
             }
@@ -325,21 +316,25 @@ impl Trainer {
     }
 }
 
-/// Above this settling time (s) the trainer warns. Calibrated on the lab's models: 7–16 s for
-/// models that pass all their trials, more than 60 s for the pouring model of
-/// `cdsp lab --tasks pouring --seed 1` (3/20 trials).
-pub const SLOW_SETTLING_S: f64 = 30.0;
-/// How long [`orientation_settling_s`] integrates before it gives up (s).
-pub const SETTLING_HORIZON_S: f64 = 60.0;
-/// The slowest the model's orientation dynamics take from 5° off the goal, at rest, to within 1°
-/// and at rest (s); infinite beyond [`SETTLING_HORIZON_S`]. Lab trials time out after 40 s, and
-/// a slow settling is what made pouring trials time out (docs/lab.md).
-pub fn orientation_settling_s(m: &PoseModel) -> f64 {
-    m.orientation.settling_time(
-        &m.goal().orientation,
-        5f64.to_radians(),
-        1f64.to_radians(),
-        SETTLING_HORIZON_S,
+/// What the trainer requires of every orientation model: from 5° off the goal at rest to within
+/// 1° in 4 s (the generator reports a trial converged below 1°, and a pouring demonstration lasts
+/// about 6 s). The learner imposes the decay-rate floor that guarantees it, and the model's
+/// certificate checks the bound and six rollouts; a model that misses it is refused.
+pub const ORIENTATION_SETTLING: Settling = Settling { from_deg: 5.0, to_deg: 1.0, within_s: 4.0 };
+
+/// The settling part of a DONE message: the certified bound, its decay rate and the rollouts.
+pub fn settling_note(m: &PoseModel) -> String {
+    let c = &m.orientation.certificate;
+    let st = m.orientation.settling.unwrap_or_default();
+    let fmt = |x: Option<f64>| x.map_or("—".to_string(), |v| format!("{v:.2} s"));
+    format!(
+        "orientation settles from {}° to {}° within {} (certified: decay rate {:.3}/s; required {} s; rollouts {})",
+        st.from_deg,
+        st.to_deg,
+        fmt(c.settling_bound_s),
+        c.decay_rate,
+        st.within_s,
+        fmt(c.settling_rollout_s)
     )
 }
 
@@ -350,7 +345,7 @@ mod tests {
     use rand::SeedableRng;
 
     #[test]
-    fn wire_insertion_orientation_settles_without_a_warning() {
+    fn wire_insertion_orientation_settles_within_the_required_bound() {
         let task = tasks::by_name("wire-insertion").unwrap();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
         let demos: Vec<PoseDemo> = (0..4)
@@ -374,7 +369,10 @@ mod tests {
         let opts = Trainer::options(&cdsp::TrainRequest { task: task.name.into(), ..Default::default() });
         let model = learner::pose::train(&demos, &opts).unwrap().model;
         assert!(model.certified());
-        let s = orientation_settling_s(&model);
-        assert!(s > 0.0 && s < SLOW_SETTLING_S, "settling time {s} s");
+        let c = &model.orientation.certificate;
+        let bound = c.settling_bound_s.unwrap();
+        assert!(bound > 0.0 && bound <= ORIENTATION_SETTLING.within_s, "{}", settling_note(&model));
+        assert!(c.settling_rollout_s.unwrap() <= bound, "{}", settling_note(&model));
+        assert_eq!(c.settling_required_s, Some(ORIENTATION_SETTLING.within_s));
     }
 }
