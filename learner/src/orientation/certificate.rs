@@ -63,7 +63,7 @@ pub struct OrientationCertificate {
     /// (`P` the matrix of `V`), so `V̇ ≤ −2 r V`; ≤ 0 when none is certified.
     #[serde(default)]
     pub decay_rate: f64,
-    /// The certified settling time (s) of the model's [`Settling`] (5° to 1° without one):
+    /// The certified settling time (s) of the model's [`Settling`](super::Settling) (5° to 1° without one):
     /// `(ln(from/to) + ½ ln(p / (p − σ² λ_max(M_o⁻¹)))) / r`; none without a positive rate.
     #[serde(default)]
     pub settling_bound_s: Option<f64>,

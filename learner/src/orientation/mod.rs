@@ -54,6 +54,28 @@
 //! recomputes every eigenvalue in f64 and rolls out from random far orientations and
 //! velocities; a model failing any check is an error, never a result.
 //!
+//! # A settling time, not only convergence
+//! Convergence alone can be arbitrarily slow: a model fitted to the lab's pouring
+//! demonstrations of one seed crept over its last degrees at 0.1–0.4°/s. With a [`Settling`]
+//! requirement (`OrientationOptions::settling`; the lab's trainer asks for 5° at rest to within
+//! 1° in 4 s, [`Settling::default`]) every component also gets a decay-rate floor
+//!
+//! ```text
+//! S_k + 2 r P ⪯ −εI,   P = [[M_o, −σI], [−σI, p I]]   (V = xᵀPx)
+//! ```
+//!
+//! (affine in `A_k`, `p` for fixed `M_o`, and in `M_o`, `p` for fixed `A_k`), so
+//! `V̇ ≤ −2rV` and, from rest (`V = p‖e₀‖²`) with `V ≥ (p − σ²λ_max(M_o⁻¹))‖e‖² ≥ (1−κ)p‖e‖²`,
+//! the angle obeys `θ(t) ≤ θ₀ e^{−rt} √(p / (p − σ²λ_max(M_o⁻¹)))`. Training asks for
+//! `r = (ln(θ₀/θ₁) + ½ ln(1/(1−κ))) / T` ([`Settling::required_rate`]; 0.553/s for 5° → 1° in
+//! 4 s with `κ = 0.7`); the certificate recomputes the largest rate the `S_k` allow, the bound it
+//! gives with the model's own `p`, `M_o`, and six rollouts from 5° at rest, and fails the model
+//! if either exceeds `T`. The alternation starts from an isotropic model and metric that meet the
+//! floor for any `r` (`Isotropic::certified` in `train`), so the programs are feasible whatever
+//! the demonstrations. The floor holds everywhere, so it also forbids a demonstration's pause at
+//! rest far from the goal (pouring's bottle held upright before the tilt): there the fit gives
+//! way (see docs/lab.md for what that costs in reproduction accuracy).
+//!
 //! Units: training works in time scaled by the mean demo duration `τ` (`ω' = τω`,
 //! `ω̇' = τ²ω̇`), so the solver sees unit-sized numbers; the model stores original units.
 //!
@@ -75,7 +97,7 @@
 //!
 //! # Layout
 //!
-//! One idea per file: `options` (settings), `model` (the dynamics, rollouts and the Lyapunov
+//! One idea per file: `options` (settings, the settling requirement), `model` (the dynamics, rollouts and the Lyapunov
 //! function), `train` ([`train`]: data rows, EM, the alternation, back to original units),
 //! `lmi` (the A-step and the metric step, the convex programs of the certificate's LMIs),
 //! `refine` (Gauss–Newton on the reproduction error under the same LMIs), `certificate`

@@ -40,8 +40,10 @@ pub struct OrientationOptions {
     /// Enforce the contraction LMIs (always, except in ablation studies: without them the
     /// fit is plain least squares and the certificate usually fails).
     pub lmi: bool,
-    /// The settling requirement (a floor on the certified decay rate, see [`Settling`]); none:
-    /// convergence is certified, not its speed (the paper's Theorem 4).
+    /// The settling requirement (a floor on the certified decay rate, see [`Settling`]); none
+    /// (the default, the paper's Theorem 4): convergence is certified, not its speed. The lab's
+    /// trainer always asks for one. On the synthetic benchmark of Sect. 5.2 (1 s demos)
+    /// `Some(Settling::default())` raised the mean log error from 0.0011 to 0.031 rad (20 demos).
     pub settling: Option<Settling>,
     /// Certificate rollouts.
     pub certificate: CertificateOptions,
@@ -95,7 +97,7 @@ impl Default for OrientationOptions {
             prox: 1e-6,
             lmi: true,
             refine_iterations: 3,
-            settling: Some(Settling::default()),
+            settling: None,
             certificate: CertificateOptions::default(),
         }
     }

@@ -5,9 +5,10 @@
 //! tick (position and orientation CDSP models, Algorithm 1 steps 3–8, via `learner::pose`; the
 //! position model with the metric search, `Refine::Trajectory`), then persists the model through
 //! the executor (`<models>/<task>.json`, [`crate::runtime::persist`]) and, once it is on disk,
-//! publishes `POSE_MODEL` and `TRAIN_STATUS` DONE with the model's content hash. A model whose
-//! certificate fails, or whose file cannot be written, is never published: the status is FAILED
-//! with the reason. Too few demonstrations, an unknown task or a bad request give FAILED with a
+//! publishes `POSE_MODEL` and `TRAIN_STATUS` DONE with the model's content hash and its certified
+//! orientation settling bound ([`ORIENTATION_SETTLING`]: 5° to 1° within 4 s, required of every
+//! model). A model whose certificate fails (its settling bound included), or whose file cannot be
+//! written, is never published: the status is FAILED with the reason. Too few demonstrations, an unknown task or a bad request give FAILED with a
 //! message; the node keeps running.
 
 use super::registry as reg;
