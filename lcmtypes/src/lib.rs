@@ -159,8 +159,8 @@ mod tests {
         assert_eq!(cdsp::DemoControl::DISCARD, 3);
         assert_eq!(cdsp::PlanStatus::CONVERGED, 2);
         let e = cdsp::EndpointState { orientation: [1.0, 0.0, 0.0, 0.0], ..Default::default() };
-        // fingerprint, utime, arm (4 + NUL), 3 + 4 + 3 + 3 doubles
-        assert_eq!(e.encode().unwrap().len(), 8 + 8 + 5 + 13 * 8);
+        // fingerprint, utime, arm (4 + NUL), 3 + 4 + 3 + 3 doubles, out_of_reach
+        assert_eq!(e.encode().unwrap().len(), 8 + 8 + 5 + 13 * 8 + 1);
         let pm = cdsp::PoseModel::default();
         assert_eq!(pm.m_p, [[0.0; 3]; 3]);
     }

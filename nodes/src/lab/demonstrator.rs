@@ -76,6 +76,10 @@ pub struct TrialResult {
     /// approach so far. Near 0 for a direct motion; tens of cm when the arm swung through the
     /// workspace (an IK branch switch).
     pub max_detour_mm: f64,
+    /// How many of the driver's states during the trial said a pose command was out of reach on
+    /// the arm's IK branch (`ENDPOINT_STATE.out_of_reach`: the arm went to the closest reachable
+    /// pose instead). 0 when every command was reached or approached.
+    pub out_of_reach_states: usize,
     /// Empty on success; otherwise why it failed.
     pub reason: String,
     pub start: [f64; 7],
@@ -124,6 +128,7 @@ enum Step {
         moved: bool,
         closest: f64,
         detour: f64,
+        out_of_reach: usize,
     },
     Finish,
 }
@@ -138,6 +143,7 @@ pub struct Demonstrator {
     q: Option<JointVector>,
     pose: Option<Pose>,
     clamped: bool,
+    out_of_reach: usize,
     reports: Vec<TaskReport>,
     next_plan_id: i64,
     plan_status: Option<cdsp::PlanStatus>,
@@ -200,6 +206,7 @@ impl Demonstrator {
             q: None,
             pose: None,
             clamped: false,
+            out_of_reach: 0,
             reports,
             next_plan_id: 1,
             plan_status: None,
@@ -270,6 +277,7 @@ impl Demonstrator {
                     moved: false,
                     closest: f64::INFINITY,
                     detour: 0.0,
+                    out_of_reach: 0,
                 });
             }
         }
@@ -426,6 +434,7 @@ impl Demonstrator {
                                     time_to_converge_s: f64::NAN,
                                     joint_limit_hit: false,
                                     max_detour_mm: f64::NAN,
+                                    out_of_reach_states: 0,
                                     reason: msg.clone(),
                                     start: pose7(&start),
                                     target: pose7(&target),
@@ -438,7 +447,19 @@ impl Demonstrator {
                     _ => Ok(now > *deadline),
                 }
             }
-            Step::Trial { task, idx, target, start, t0, limit_hit, pushed, moved, closest, detour } => {
+            Step::Trial {
+                task,
+                idx,
+                target,
+                start,
+                t0,
+                limit_hit,
+                pushed,
+                moved,
+                closest,
+                detour,
+                out_of_reach,
+            } => {
                 let name = self.tasks[*task].name;
                 let t0v = match *t0 {
                     Some(t) => t,
@@ -447,11 +468,13 @@ impl Demonstrator {
                         self.next_plan_id += 1;
                         Self::plan_request(ctx, self.next_plan_id, name, target)?;
                         self.clamped = false;
+                        self.out_of_reach = 0;
                         *t0.insert(now)
                     }
                 };
                 *limit_hit |= self.clamped;
                 self.clamped = false;
+                *out_of_reach += std::mem::take(&mut self.out_of_reach);
                 let t = (now - t0v) as f64 * 1e-6;
                 if let Some((at, delta)) = self.cfg.push {
                     if !*pushed && t >= at {
@@ -514,6 +537,7 @@ impl Demonstrator {
                     time_to_converge_s: t,
                     joint_limit_hit: *limit_hit,
                     max_detour_mm: *detour * 1e3,
+                    out_of_reach_states: *out_of_reach,
                     reason,
                     start: pose7(start),
                     target: pose7(target),
@@ -564,6 +588,7 @@ impl Node for Demonstrator {
             }
             DemonstratorInput::EndpointState(m) => {
                 self.pose = Pose::from_slices(&m.position, &m.orientation).ok();
+                self.out_of_reach += m.out_of_reach as usize;
             }
             DemonstratorInput::TrainStatus(s) => self.train_status = Some(s),
             DemonstratorInput::PlanStatus(s) => {
@@ -625,6 +650,7 @@ pub fn summarize(t: &TaskReport) -> serde_json::Value {
         "joint_limit_hits": r.iter().filter(|x| x.joint_limit_hit).count(),
         "max_detour_mm": max(|x| x.max_detour_mm),
         "trials_with_detour_over_50mm": r.iter().filter(|x| x.max_detour_mm > 50.0).count(),
+        "trials_out_of_reach": r.iter().filter(|x| x.out_of_reach_states > 0).count(),
         "model_hash": t.model_hash,
         "training": t.training_message,
         "failures": failed,

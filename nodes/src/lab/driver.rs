@@ -1,10 +1,17 @@
 //! The Baxter driver node: the emulated arm behind Baxter-like LCM messages.
 //!
-//! In: `JOINT_COMMAND` (Baxter's modes), `POSE_COMMAND` (solved by IK: tracking mode seeded from
-//! the previous solution while following, global mode when the pose jumps), `TEACH_GUIDE` (the
-//! gravity-compensated teaching mode: a hand pulls the gripper), `PERTURB` (a push: joint
-//! displacements, for reactivity tests) and `SESSION_END`. Out, every `state_period_us`
-//! (100 Hz by default): `JOINT_STATE` and `ENDPOINT_STATE` (gripper pose and twist in `base`).
+//! In: `JOINT_COMMAND` (Baxter's modes), `POSE_COMMAND` (followed by [`robot::Follower`]: one
+//! bounded IK step per command from the previous one, never leaving the arm's IK branch; a target
+//! out of reach on the branch sends the arm to the closest reachable pose on it, flagged in
+//! `ENDPOINT_STATE.out_of_reach` and counted), `TEACH_GUIDE` (the gravity-compensated teaching
+//! mode: a hand pulls the gripper), `PERTURB` (a push: joint displacements, for reactivity tests)
+//! and `SESSION_END`. Out, every `state_period_us` (100 Hz by default): `JOINT_STATE` and
+//! `ENDPOINT_STATE` (gripper pose and twist in `base`).
+//!
+//! The driver runs no global IK: a joint-space move (a trial's start) is the sender's
+//! `JOINT_COMMAND`, solved with the arm stopped. Whatever else moves the arm (a joint command,
+//! teaching, a push, the hold after the command timeout) resets the follower, so the next pose
+//! stream starts from the measured joints.
 //!
 //! Safety no command can override: the emulator's joint-position and speed limits, the 0.2 s
 //! command timeout (then it holds), and a workspace box that pose commands are clamped into.
@@ -24,9 +31,10 @@ use crate::runtime::{Context, Node, TimerId};
 use crate::NodeError;
 use lcmtypes::cdsp;
 use nalgebra::Vector3;
+use robot::emulator::ControlState;
 use robot::{
-    Arm, ArmModel, AttemptBudget, Baxter, Emulator, EmulatorConfig, IkOptions, IkTarget, JointMode,
-    JointVector, Pose, TeachTarget,
+    Arm, ArmModel, Baxter, Emulator, EmulatorConfig, FollowOptions, FollowOutcome, Follower, IkTarget,
+    JointMode, JointVector, Pose, TeachTarget,
 };
 
 /// Baxter's neutral pose (s0, s1, e0, e1, w0, w1, w2).
@@ -47,8 +55,6 @@ pub struct DriverConfig {
     pub emulator: EmulatorConfig,
     /// Pose commands are clamped into this box of `base` (m): min, max.
     pub workspace: ([f64; 3], [f64; 3]),
-    /// A pose command farther than this from the current pose (m, rad) uses global IK.
-    pub jump: (f64, f64),
 }
 
 /// [`EmulatorConfig`] (of the `robot` crate, which has no serde) as the spec and the
@@ -78,7 +84,6 @@ impl Default for DriverConfig {
             state_period_us: 10_000,
             emulator: EmulatorConfig::default(),
             workspace: ([0.2, -0.2, -0.35], [1.1, 1.2, 0.7]),
-            jump: (0.05, 0.5),
         }
     }
 }
@@ -88,9 +93,15 @@ impl Default for DriverConfig {
 pub struct DriverCounters {
     pub pose_commands: u64,
     pub joint_commands: u64,
+    /// Pose commands the follower refused (bad input; the arm keeps its last command).
     pub ik_failures: u64,
-    /// Pose commands just out of reach, followed to the closest reachable pose.
-    pub ik_approximate: u64,
+    /// Pose commands not reached yet: the step bound held the arm back (a target moving faster
+    /// than the arm may, a jump in the stream); the next command continues.
+    pub ik_approaching: u64,
+    /// Pose commands out of reach on the arm's IK branch, followed to the closest reachable pose.
+    pub ik_clamped: u64,
+    /// Pose commands that started from the measured joints (a new stream, or the arm was pushed).
+    pub ik_reanchored: u64,
     pub clamped_commands: u64,
     pub workspace_clamps: u64,
 }
@@ -102,10 +113,10 @@ pub struct BaxterDriver {
     emu: Emulator,
     last_step: Option<i64>,
     last_pose: Option<(i64, Pose)>,
-    ik_seed: Option<JointVector>,
+    follower: Follower,
     clamped_since_state: bool,
+    out_of_reach_since_state: bool,
     counters: DriverCounters,
-    ik_opts: IkOptions,
 }
 
 const STATE_TIMER: TimerId = 0;
@@ -131,24 +142,20 @@ impl BaxterDriver {
     pub fn new(cfg: DriverConfig) -> Result<Self, robot::RobotError> {
         let model = Baxter::new()?.arm(cfg.arm).clone();
         let emu = Emulator::new(model.clone(), &cfg.initial, cfg.emulator.clone())?;
+        // The defaults: 0.02 rad inside the limits (following a trajectory never touches a hard
+        // limit), tolerances far below a command's increment (a set-point creeping towards its
+        // goal is still followed), the URDF speed limits as the step bound.
+        let follower = Follower::new(model.clone(), FollowOptions::default())?;
         Ok(Self {
             cfg,
             model,
             emu,
             last_step: None,
             last_pose: None,
-            ik_seed: None,
+            follower,
             clamped_since_state: false,
+            out_of_reach_since_state: false,
             counters: DriverCounters::default(),
-            // 0.02 rad inside the limits: following a trajectory must never touch a hard limit.
-            // Tolerances far below the command increments: with 1e-5 a set-point that moves less
-            // than that per command would return the previous solution and stall near the goal.
-            ik_opts: IkOptions {
-                limit_margin: 0.02,
-                tol_position: 1e-8,
-                tol_rotation: 1e-8,
-                ..IkOptions::default()
-            },
         })
     }
 
@@ -225,7 +232,9 @@ impl BaxterDriver {
             orientation: pose.wxyz(),
             linear_velocity: lin,
             angular_velocity: ang,
+            out_of_reach: self.out_of_reach_since_state,
         };
+        self.out_of_reach_since_state = false;
         ctx.publish(&reg::ENDPOINT_STATE, &es)?;
         self.last_pose = Some((now, pose));
         Ok(())
@@ -243,57 +252,42 @@ impl BaxterDriver {
             p = clamped;
         }
         let target = Pose { position: p, orientation: q };
-        let current_q = self.measured_q();
-        let current = self.model.fk(&current_q)?;
-        let (dp, da) = current.distance(&target);
-        // Global IK (restarts, keeping the solution closest to the current angles) only when the
-        // set-point jumps; otherwise tracking from the previous solution, and global only if
-        // tracking fails. A random restart landing on another IK branch would swing the arm
-        // through a large joint motion, so it is the last resort, never the default.
-        let global = |seed: &JointVector| {
-            let opts = IkOptions { extra_attempts: 8, ..self.ik_opts.clone() };
-            self.model.ik_global(&IkTarget::Pose(target), Some(seed), &mut AttemptBudget::new(40), &opts)
-        };
-        let ik = if dp > self.cfg.jump.0 || da > self.cfg.jump.1 {
-            global(&current_q)
-        } else {
-            let seed = self.ik_seed.unwrap_or(current_q);
-            self.model
-                .ik_tracking(&IkTarget::Pose(target), &seed, &self.ik_opts)
-                .or_else(|_| global(&current_q))
-        };
-        match ik {
-            Ok(sol) => {
-                self.ik_seed = Some(sol.q);
-                let r = self.emu.command(&robot::JointCommand::raw_position_all(&sol.q))?;
-                if r.clamped {
-                    self.counters.clamped_commands += 1;
-                    self.clamped_since_state = true;
-                }
-                Ok(())
-            }
-            // Just outside the reachable set (e.g. a limit margin): go to the closest reachable
-            // pose, so the closed-loop dynamics slide along the boundary instead of stalling.
-            Err(robot::RobotError::Unreachable { best_pos_err_mm, best_rot_err_deg, best_q, .. })
-                if best_pos_err_mm < 20.0 && best_rot_err_deg < 5.0 =>
-            {
-                self.counters.ik_approximate += 1;
-                self.ik_seed = Some(best_q);
-                self.emu.command(&robot::JointCommand::raw_position_all(&best_q))?;
-                Ok(())
-            }
+        let measured = self.measured_q();
+        let dt = self.cfg.state_period_us as f64 * 1e-6;
+        let reanchored = self.follower.counters().reanchored;
+        let fresh = self.follower.last_command().is_none();
+        let step = match self.follower.follow(&measured, &IkTarget::Pose(target), dt) {
+            Ok(step) => step,
             Err(e) => {
+                // Only bad input fails (checked above); the arm keeps its last command.
                 self.counters.ik_failures += 1;
-                self.ik_seed = None;
-                Err(NodeError::Unreachable(Box::new(e)))
+                self.follower.reset();
+                return Err(e.into());
+            }
+        };
+        if fresh || self.follower.counters().reanchored > reanchored {
+            self.counters.ik_reanchored += 1;
+        }
+        match step.outcome {
+            FollowOutcome::Reached => {}
+            FollowOutcome::Approaching { .. } => self.counters.ik_approaching += 1,
+            FollowOutcome::ClosestReachable { .. } => {
+                self.counters.ik_clamped += 1;
+                self.out_of_reach_since_state = true;
             }
         }
+        let r = self.emu.command(&robot::JointCommand::raw_position_all(&step.q))?;
+        if r.clamped {
+            self.counters.clamped_commands += 1;
+            self.clamped_since_state = true;
+        }
+        Ok(())
     }
 
     fn on_joint_command(&mut self, m: cdsp::JointCommand) -> Result<(), NodeError> {
         self.check_arm(&m.arm)?;
         self.counters.joint_commands += 1;
-        self.ik_seed = None;
+        self.follower.reset();
         let mode = JointMode::from_code(m.mode)?;
         if mode == JointMode::Position && m.speed_ratio > 0.0 {
             self.emu.set_speed_ratio(m.speed_ratio)?;
@@ -309,6 +303,7 @@ impl BaxterDriver {
 
     fn on_teach_guide(&mut self, m: cdsp::TeachGuide) -> Result<(), NodeError> {
         self.check_arm(&m.arm)?;
+        self.follower.reset();
         if !m.active {
             self.emu.set_teaching_target(None)?;
             self.emu.set_teaching(false);
@@ -335,12 +330,14 @@ impl Node for BaxterDriver {
     fn status(&self) -> String {
         let c = self.counters;
         format!(
-            "{:?}; pose cmds {} joint cmds {} ik failures {} approximate {} clamped {} workspace clamps {} limit hits {}",
+            "{:?}; pose cmds {} joint cmds {} ik failures {} approaching {} out of reach {} reanchored {} clamped {} workspace clamps {} limit hits {}",
             self.emu.control(),
             c.pose_commands,
             c.joint_commands,
             c.ik_failures,
-            c.ik_approximate,
+            c.ik_approaching,
+            c.ik_clamped,
+            c.ik_reanchored,
             c.clamped_commands,
             c.workspace_clamps,
             self.emu.state().limit_hits
@@ -353,7 +350,9 @@ impl Node for BaxterDriver {
             DriverInput::TeachGuide(m) => self.on_teach_guide(m),
             DriverInput::Perturb(m) => {
                 self.check_arm(&m.arm)?;
-                Ok(self.emu.displace(&m.command)?)
+                self.emu.displace(&m.command)?;
+                self.follower.reset();
+                Ok(())
             }
             DriverInput::SessionEnd(_) => {
                 ctx.request_stop();
@@ -371,6 +370,10 @@ impl Node for BaxterDriver {
             }
         }
         self.last_step = Some(now);
+        // After the command timeout the arm holds where it is: a later stream starts from there.
+        if self.emu.control() == ControlState::Holding {
+            self.follower.reset();
+        }
         // The state goes out even when the step failed (it says where the arm is); the failure is
         // the timer's error.
         self.publish_state(ctx)?;
@@ -459,12 +462,15 @@ mod tests {
             ..Default::default()
         };
         h.deliver(5, reg::JOINT_COMMAND.name(), &jc.encode().unwrap());
-        // Unreachable: 3 m away (clamped into the workspace box, still out of reach).
+        // Far out of reach (clamped into the workspace box, still out of reach): not an error,
+        // the arm heads for it in bounded steps.
         bad.arm = "left".into();
         bad.position = [5.0, 5.0, 5.0];
         h.deliver(6, reg::POSE_COMMAND.name(), &bad.encode().unwrap());
-        assert_eq!((h.stats().errors, h.stats().undecodable), (5, 1), "{:?}", h.last_error());
-        assert!(h.node().counters().workspace_clamps >= 1);
+        assert_eq!((h.stats().errors, h.stats().undecodable), (4, 1), "{:?}", h.last_error());
+        let c = h.node().counters();
+        assert!(c.workspace_clamps >= 1);
+        assert_eq!((c.ik_failures, c.ik_approaching, c.pose_commands), (0, 1, 3), "{c:?}");
         let out = h.advance_to(20_000);
         assert!(out.iter().any(|o| o.channel == reg::JOINT_STATE.name()), "still publishing");
     }

@@ -40,6 +40,7 @@ fn endpoint_state(i: usize) -> cdsp::EndpointState {
         orientation: [1.0, 0.0, 0.0, 0.0],
         linear_velocity: [0.125, 0.0, 0.0],
         angular_velocity: [0.0, 0.0, -0.5],
+        out_of_reach: i % 3 == 0,
     }
 }
 

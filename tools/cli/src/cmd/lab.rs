@@ -361,6 +361,7 @@ fn task_report_from_json(v: &serde_json::Value) -> anyhow::Result<TaskReport> {
                 time_to_converge_s: f("time_to_converge_s"),
                 joint_limit_hit: r["joint_limit_hit"].as_bool().unwrap_or(false),
                 max_detour_mm: f("max_detour_mm"),
+                out_of_reach_states: r["out_of_reach_states"].as_u64().unwrap_or(0) as usize,
                 reason: r["reason"].as_str().unwrap_or("").into(),
                 start: arr("start"),
                 target: arr("target"),
