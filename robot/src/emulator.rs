@@ -415,6 +415,17 @@ impl Emulator {
         Ok(report)
     }
 
+    /// Stops the arm whatever it was doing (an emergency stop): leaves teaching mode, drops the
+    /// command, brakes every joint to zero velocity at its acceleration limit and holds where it
+    /// stopped, as after the command timeout. A command sent afterwards is obeyed again.
+    pub fn hold(&mut self) {
+        self.teaching = false;
+        self.teach_target = None;
+        self.teach_v = None;
+        self.drive = Drive::Hold(self.q);
+        self.last_command_tick = None;
+    }
+
     /// Enters or leaves the gravity-compensated teaching mode. Leaving it holds the angles the
     /// arm has; commands must then be sent afresh.
     pub fn set_teaching(&mut self, on: bool) {

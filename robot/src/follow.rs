@@ -89,6 +89,12 @@ pub struct FollowOptions {
     /// [`Follower`]: when the measured joints are farther than this (rad, any joint) from the last
     /// command, the next step starts from the measured joints (the arm was pushed or held).
     pub reanchor: f64,
+    /// [`Follower`]: the anchor is kept within this (rad, per joint) of the measured joints. A
+    /// joint servo lags a moving set-point (the emulator's by about v²/2a at speed v), and
+    /// commands running far ahead of joints that lag by different amounts take the gripper off
+    /// the commanded path; bounding the lead keeps the arm on it (the joints then move more
+    /// slowly, never faster). Infinite: no bound.
+    pub max_lead: f64,
     /// LM iterations per solve.
     pub max_iterations: usize,
 }
@@ -105,6 +111,7 @@ impl Default for FollowOptions {
             nullspace_speed: 0.3,
             limit_zone: 0.35,
             reanchor: 0.2,
+            max_lead: 0.05,
             max_iterations: 40,
         }
     }
@@ -134,6 +141,9 @@ impl FollowOptions {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(invalid(name, v, "must be finite and >= 0"));
             }
+        }
+        if self.max_lead.is_nan() || self.max_lead <= 0.0 {
+            return Err(invalid("max_lead", self.max_lead, "must be a positive number (infinite: no bound)"));
         }
         if self.speed_fraction > 1.0 {
             return Err(invalid(
@@ -453,7 +463,9 @@ impl Follower {
         let measured = self.model.check_joints("measured joints", measured)?;
         let (anchor, previous) = match self.last {
             Some(last) if max_abs_diff(&last, &measured) <= self.opts.reanchor => {
-                (last, self.previous_target.as_ref())
+                let lead = self.opts.max_lead;
+                let anchor = std::array::from_fn(|i| last[i].clamp(measured[i] - lead, measured[i] + lead));
+                (anchor, self.previous_target.as_ref())
             }
             Some(_) => {
                 self.counters.reanchored += 1;

@@ -468,3 +468,30 @@ fn a_position_only_stream_is_followed_with_the_orientation_free() {
         q = s.q;
     }
 }
+
+#[test]
+fn the_command_stays_within_max_lead_of_an_arm_that_lags() {
+    // The arm does not move (a servo lagging far behind, or held): the commands of a 10 cm
+    // stream go no farther from it than `max_lead` plus one step bound, while with no bound they
+    // run the whole way ahead.
+    let b = Baxter::new().unwrap();
+    let model = b.arm(Arm::Left);
+    let start = model.fk(&NEUTRAL).unwrap();
+    let path: Vec<Pose> = (1..=100)
+        .map(|k| Pose { position: start.position - Vector3::new(0.0, 0.0, 0.001 * k as f64), ..start })
+        .collect();
+    let lead_of = |opts: FollowOptions| {
+        let mut f = Follower::new(model.clone(), opts).unwrap();
+        path.iter()
+            .map(|p| max_abs_diff(&f.follow(&NEUTRAL, &IkTarget::Pose(*p), DT).unwrap().q, &NEUTRAL))
+            .fold(0.0, f64::max)
+    };
+    let opts = FollowOptions::default();
+    let bounded = lead_of(opts.clone());
+    // One step bound at most: the wrist's 4 rad/s for a period.
+    assert!(bounded <= opts.max_lead + 4.0 * DT + 1e-12, "commands {bounded} rad ahead of the arm");
+    let unbounded = lead_of(FollowOptions { max_lead: f64::INFINITY, reanchor: 10.0, ..opts.clone() });
+    assert!(unbounded > 2.0 * bounded, "without the bound the commands ran {unbounded} rad ahead");
+    let e = Follower::new(model.clone(), FollowOptions { max_lead: 0.0, ..opts }).unwrap_err();
+    assert!(e.to_string().contains("max_lead"), "{e}");
+}
