@@ -45,6 +45,10 @@ pub struct SessionConfig {
     pub goal_change: Option<(f64, [f64; 3])>,
     /// The seed the session was started with (recorded in the report).
     pub seed: u64,
+    /// Block assembly's goal yaw (rad) if not the task's own ([`tasks::BLOCK_GOAL_YAW`]), e.g.
+    /// the earlier +π/2 ([`tasks::BLOCK_GOAL_YAW_EARLIER`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub block_goal_yaw: Option<f64>,
 }
 
 impl Default for SessionConfig {
@@ -59,6 +63,7 @@ impl Default for SessionConfig {
             push: None,
             goal_change: None,
             seed: 1,
+            block_goal_yaw: None,
         }
     }
 }
@@ -182,9 +187,21 @@ impl Demonstrator {
     pub fn new(cfg: SessionConfig) -> Result<Self, NodeError> {
         let mut ts = Vec::new();
         for n in &cfg.tasks {
-            ts.push(tasks::by_name(n).ok_or_else(|| {
+            let task = tasks::by_name(n).ok_or_else(|| {
                 NodeError::rejected(format!("task {n:?}"), format!("unknown; tasks are: {}", tasks::names()))
-            })?);
+            })?;
+            ts.push(match cfg.block_goal_yaw {
+                Some(yaw) if task.name == "block-assembly" => {
+                    if !yaw.is_finite() {
+                        return Err(NodeError::rejected(
+                            "block_goal_yaw",
+                            format!("{yaw}: not a number of radians"),
+                        ));
+                    }
+                    tasks::block_assembly(yaw)
+                }
+                _ => task,
+            });
         }
         let model = Baxter::new()?.arm(Arm::Left).clone();
         let reports = ts

@@ -170,6 +170,10 @@ pub struct DemonstratorSpec {
     /// Move the goal during every trial.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub goal_change: Option<GoalChangeSpec>,
+    /// Block assembly's goal yaw (rad), if not the task's own (−0.5); 1.5707963267948966 is the
+    /// earlier +π/2 turn.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub block_goal_yaw: Option<f64>,
 }
 
 impl Default for DemonstratorSpec {
@@ -181,6 +185,7 @@ impl Default for DemonstratorSpec {
             trial_timeout_s: d.trial_timeout_s,
             push: None,
             goal_change: None,
+            block_goal_yaw: None,
         }
     }
 }
@@ -502,6 +507,7 @@ impl SessionSpec {
             push: s.push.as_ref().map(|p| (p.at_s, p.displacement)),
             goal_change: s.goal_change.as_ref().map(|g| (g.at_s, g.offset)),
             seed: self.seed,
+            block_goal_yaw: s.block_goal_yaw,
         }
     }
 

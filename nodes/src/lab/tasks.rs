@@ -63,11 +63,6 @@ fn forward(yaw: f64) -> UnitQuaternion<f64> {
 /// The three tasks of the paper's robot experiment.
 pub fn all() -> Vec<Task> {
     let wire_goal = pose(0.72, 0.42, -0.02, down(0.5));
-    // The block is turned by −0.7 rad from the start's yaw: turning the other way (to +π/2, as
-    // this once did) ends every demonstration with the wrist roll w2 on its lower limit, and then
-    // every trial target past it made the arm unwind its wrist on another IK branch, swinging
-    // 30–80 cm through the workspace (docs/lab.md).
-    let block_goal = pose(0.68, 0.30, -0.06, down(-0.5));
     let pour_q = forward(0.3) * rpy(0.0, 0.0, 100f64.to_radians());
     vec![
         Task {
@@ -78,14 +73,7 @@ pub fn all() -> Vec<Task> {
             start_spread: (0.05, 0.15),
             target_spread: (0.03, 0.12),
         },
-        Task {
-            name: "block-assembly",
-            goal: block_goal,
-            via: vec![pose(0.66, 0.34, 0.10, down(-0.2)), pose(0.68, 0.30, 0.02, down(-0.5))],
-            start: pose(0.55, 0.62, 0.22, down(0.2)),
-            start_spread: (0.05, 0.15),
-            target_spread: (0.03, 0.12),
-        },
+        block_assembly(BLOCK_GOAL_YAW),
         Task {
             name: "pouring",
             goal: pose(0.70, 0.42, 0.14, pour_q),
@@ -95,6 +83,35 @@ pub fn all() -> Vec<Task> {
             target_spread: (0.03, 0.12),
         },
     ]
+}
+
+/// The yaw (rad) of the block-assembly start: the gripper down, turned by it about the vertical.
+pub const BLOCK_START_YAW: f64 = 0.2;
+/// The block-assembly goal's yaw (rad): the block turned by −0.7 rad from the start.
+///
+/// The paper's task, as first built here, turned it the other way, to +π/2
+/// ([`BLOCK_GOAL_YAW_EARLIER`]): on the branch the demonstrations follow that ends with the wrist
+/// roll w2 on its lower limit, and a driver whose IK fell back to global IK then swung the arm
+/// 30–80 cm through the workspace on every trial. The driver's follower no longer does
+/// (docs/lab.md, "IK branch switches"); `block_goal_yaw` in the demonstrator's settings selects
+/// the goal turn of a session.
+pub const BLOCK_GOAL_YAW: f64 = -0.5;
+/// The earlier block-assembly goal yaw: +π/2.
+pub const BLOCK_GOAL_YAW_EARLIER: f64 = PI / 2.0;
+
+/// Block assembly with the block's goal turned to `goal_yaw` (rad about the vertical): approach
+/// from above, turning 4/7 of the way by the first via pose, align, press 8 cm down.
+pub fn block_assembly(goal_yaw: f64) -> Task {
+    // Written so that the default (−0.5) gives exactly −0.2, the via of the default session.
+    let via_yaw = goal_yaw + 0.3 * (BLOCK_START_YAW - goal_yaw) / 0.7;
+    Task {
+        name: "block-assembly",
+        goal: pose(0.68, 0.30, -0.06, down(goal_yaw)),
+        via: vec![pose(0.66, 0.34, 0.10, down(via_yaw)), pose(0.68, 0.30, 0.02, down(goal_yaw))],
+        start: pose(0.55, 0.62, 0.22, down(BLOCK_START_YAW)),
+        start_spread: (0.05, 0.15),
+        target_spread: (0.03, 0.12),
+    }
 }
 
 /// The task with this name.
@@ -231,6 +248,17 @@ mod tests {
         }
         let (lo, hi) = (arm.lower(), arm.upper());
         (0..7).map(|i| (q[i] - lo[i]).min(hi[i] - q[i])).fold(f64::INFINITY, f64::min)
+    }
+
+    #[test]
+    fn the_block_assembly_builder_gives_the_default_geometry() {
+        let t = block_assembly(BLOCK_GOAL_YAW);
+        assert_eq!(t.via[0].orientation, down(-0.2), "the default session's via pose, to the bit");
+        assert_eq!(t.goal.orientation, down(-0.5));
+        let earlier = block_assembly(BLOCK_GOAL_YAW_EARLIER);
+        let yaw = |q: &UnitQuaternion<f64>| (q * rpy(PI, 0.0, 0.0).inverse()).euler_angles().2;
+        assert!((yaw(&earlier.goal.orientation) - PI / 2.0).abs() < 1e-12);
+        assert!((yaw(&earlier.via[0].orientation) - (0.2 + (PI / 2.0 - 0.2) * 4.0 / 7.0)).abs() < 1e-12);
     }
 
     #[test]
