@@ -132,6 +132,7 @@ mod tests {
             Certificate,
             DemoControl,
             Demonstration,
+            EStop,
             EndpointState,
             Gmm,
             Heartbeat,

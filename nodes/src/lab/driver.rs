@@ -4,8 +4,8 @@
 //! bounded IK step per command from the previous one, never leaving the arm's IK branch; a target
 //! out of reach on the branch sends the arm to the closest reachable pose on it, flagged in
 //! `ENDPOINT_STATE.out_of_reach` and counted), `TEACH_GUIDE` (the gravity-compensated teaching
-//! mode: a hand pulls the gripper), `PERTURB` (a push: joint displacements, for reactivity tests)
-//! and `SESSION_END`. Out, every `state_period_us` (100 Hz by default): `JOINT_STATE` and
+//! mode: a hand pulls the gripper), `PERTURB` (a push: joint displacements, for reactivity tests),
+//! `E_STOP` and `SESSION_END`. Out, every `state_period_us` (100 Hz by default): `JOINT_STATE` and
 //! `ENDPOINT_STATE` (gripper pose and twist in `base`).
 //!
 //! The driver runs no global IK: a joint-space move (a trial's start) is the sender's
@@ -14,7 +14,11 @@
 //! stream starts from the measured joints.
 //!
 //! Safety no command can override: the emulator's joint-position and speed limits, the 0.2 s
-//! command timeout (then it holds), and a workspace box that pose commands are clamped into.
+//! command timeout (then it holds), a workspace box that pose commands are clamped into, and the
+//! emergency stop: an engaging `E_STOP` brakes the arm to zero velocity at the measured joints
+//! and holds it there, whatever else arrives (pose, joint and teaching commands are ignored and
+//! counted), until an `E_STOP` with `engage = false` resets it; meanwhile `JOINT_STATE.mode` is
+//! `E_STOP` and the heartbeat status starts with `E_STOP engaged`.
 //! In lockstep simulated time the driver is the master: its state timer is the world clock.
 //!
 //! ```
@@ -104,6 +108,11 @@ pub struct DriverCounters {
     pub ik_reanchored: u64,
     pub clamped_commands: u64,
     pub workspace_clamps: u64,
+    /// Emergency stops engaged, and reset.
+    pub e_stops: u64,
+    pub e_stop_resets: u64,
+    /// Pose, joint and teaching commands ignored while the emergency stop was engaged.
+    pub ignored_while_stopped: u64,
 }
 
 /// The driver node. See the module docs.
@@ -116,6 +125,8 @@ pub struct BaxterDriver {
     follower: Follower,
     clamped_since_state: bool,
     out_of_reach_since_state: bool,
+    /// The engaged emergency stop's source and reason.
+    e_stop: Option<(String, String)>,
     counters: DriverCounters,
 }
 
@@ -132,6 +143,8 @@ crate::node_input! {
         TeachGuide(cdsp::TeachGuide) = reg::TEACH_GUIDE,
         /// A push (joint displacements).
         Perturb(cdsp::JointCommand) = reg::PERTURB,
+        /// Emergency stop and its reset.
+        EStop(cdsp::EStop) = reg::E_STOP,
         /// The end of a lockstep session.
         SessionEnd(cdsp::SimClock) = reg::SESSION_END,
     }
@@ -155,6 +168,7 @@ impl BaxterDriver {
             follower,
             clamped_since_state: false,
             out_of_reach_since_state: false,
+            e_stop: None,
             counters: DriverCounters::default(),
         })
     }
@@ -162,6 +176,10 @@ impl BaxterDriver {
     /// The emulated arm (for tests).
     pub fn emulator(&self) -> &Emulator {
         &self.emu
+    }
+    /// The pose-stream follower (its last command, its counters).
+    pub fn follower(&self) -> &Follower {
+        &self.follower
     }
     /// Safety counters.
     pub fn counters(&self) -> DriverCounters {
@@ -185,6 +203,25 @@ impl BaxterDriver {
         }
     }
 
+    /// Whether the emergency stop is engaged.
+    pub fn e_stopped(&self) -> bool {
+        self.e_stop.is_some()
+    }
+
+    fn on_e_stop(&mut self, m: cdsp::EStop) {
+        if m.engage {
+            if self.e_stop.is_none() {
+                self.counters.e_stops += 1;
+            }
+            self.e_stop = Some((m.source, m.reason));
+            self.emu.hold();
+        } else if self.e_stop.take().is_some() {
+            // The arm stays where the stop held it until a command comes.
+            self.counters.e_stop_resets += 1;
+        }
+        self.follower.reset();
+    }
+
     fn measured_q(&self) -> JointVector {
         self.emu.state().position
     }
@@ -193,6 +230,7 @@ impl BaxterDriver {
         let s = self.emu.state();
         let now = ctx.now();
         let mode = match s.control {
+            _ if self.e_stop.is_some() => cdsp::JointState::E_STOP,
             robot::emulator::ControlState::Holding => cdsp::JointState::HOLD,
             robot::emulator::ControlState::Teaching => cdsp::JointState::TEACH,
             robot::emulator::ControlState::Commanded(m) => m as i32,
@@ -329,8 +367,12 @@ impl Node for BaxterDriver {
     }
     fn status(&self) -> String {
         let c = self.counters;
+        let stop = match &self.e_stop {
+            Some((source, reason)) => format!("E_STOP engaged by {source:?}: {reason:?}; "),
+            None => String::new(),
+        };
         format!(
-            "{:?}; pose cmds {} joint cmds {} ik failures {} approaching {} out of reach {} reanchored {} clamped {} workspace clamps {} limit hits {}",
+            "{stop}{:?}; pose cmds {} joint cmds {} ik failures {} approaching {} out of reach {} reanchored {} clamped {} workspace clamps {} limit hits {} e-stops {} resets {} ignored while stopped {}",
             self.emu.control(),
             c.pose_commands,
             c.joint_commands,
@@ -340,10 +382,22 @@ impl Node for BaxterDriver {
             c.ik_reanchored,
             c.clamped_commands,
             c.workspace_clamps,
-            self.emu.state().limit_hits
+            self.emu.state().limit_hits,
+            c.e_stops,
+            c.e_stop_resets,
+            c.ignored_while_stopped
         )
     }
     fn on_message(&mut self, ctx: &mut Context<'_>, input: DriverInput) -> Result<(), NodeError> {
+        if self.e_stop.is_some()
+            && matches!(
+                input,
+                DriverInput::PoseCommand(_) | DriverInput::JointCommand(_) | DriverInput::TeachGuide(_)
+            )
+        {
+            self.counters.ignored_while_stopped += 1;
+            return Ok(());
+        }
         match input {
             DriverInput::PoseCommand(m) => self.on_pose_command(m),
             DriverInput::JointCommand(m) => self.on_joint_command(m),
@@ -352,6 +406,10 @@ impl Node for BaxterDriver {
                 self.check_arm(&m.arm)?;
                 self.emu.displace(&m.command)?;
                 self.follower.reset();
+                Ok(())
+            }
+            DriverInput::EStop(m) => {
+                self.on_e_stop(m);
                 Ok(())
             }
             DriverInput::SessionEnd(_) => {

@@ -16,6 +16,7 @@
 //! | `POSE_COMMAND` | pose_command_t | pose_generator | baxter_driver | every 10 ms while a plan runs | stream |
 //! | `TEACH_GUIDE` | teach_guide_t | demonstrator | baxter_driver | every 10 ms while a demonstration is given | stream |
 //! | `PERTURB` | joint_command_t | demonstrator | baxter_driver | event: a push during a trial (--push-at) | reliable |
+//! | `E_STOP` | e_stop_t | operator | baxter_driver | event: an operator stops the arm or resets the stop | reliable |
 //! | `DEMO_CONTROL` | demo_control_t | demonstrator | demo_logger | event: a demonstration starts or ends | reliable |
 //! | `DEMONSTRATION` | demonstration_t | demo_logger | trainer, demonstrator | event: a recording is saved | reliable |
 //! | `TRAIN_REQUEST` | train_request_t | demonstrator | trainer | event: a task's demonstrations are done | reliable |

@@ -90,6 +90,8 @@ pub enum Party {
     Supervisor,
     /// `lcm-logger`, recording the session URL.
     LcmLogger,
+    /// A person or a tool outside the session's nodes (an emergency-stop button).
+    Operator,
 }
 
 impl std::fmt::Display for Party {
@@ -100,6 +102,7 @@ impl std::fmt::Display for Party {
             Party::Followers => f.write_str("lockstep followers"),
             Party::Supervisor => f.write_str("cdsp lab"),
             Party::LcmLogger => f.write_str("lcm-logger"),
+            Party::Operator => f.write_str("operator"),
         }
     }
 }
@@ -234,6 +237,9 @@ registry! {
     "A push: joint displacements (rad) applied at once (reactivity trials)."
     PERTURB: cdsp::JointCommand, from [N(Demonstrator)], to [N(BaxterDriver)],
         Rate::Event { when: "a push during a trial (--push-at)" }, Reliable, Session, recorded: true;
+    "Emergency stop: engaged, the driver holds the arm and ignores every command until a reset."
+    E_STOP: cdsp::EStop, from [Party::Operator], to [N(BaxterDriver)],
+        Rate::Event { when: "an operator stops the arm or resets the stop" }, Reliable, Session, recorded: true;
     "Start, stop or discard a recording."
     DEMO_CONTROL: cdsp::DemoControl, from [N(Demonstrator)], to [N(DemoLogger)],
         Rate::Event { when: "a demonstration starts or ends" }, Reliable, Session, recorded: true;
@@ -416,10 +422,16 @@ mod tests {
     }
 
     #[test]
-    fn every_data_channel_has_one_publisher_node() {
-        // The lockstep ordering within a tick relies on it (arrival order = the publisher's).
+    fn every_data_channel_has_one_publisher() {
+        // The lockstep ordering within a tick relies on it (arrival order = the publisher's); the
+        // operator's emergency stop comes from outside the session's nodes.
         for c in CHANNELS.iter().filter(|c| c.recorded) {
-            assert!(matches!(c.publishers, [Party::Node(_)]), "{}: {:?}", c.name, c.publishers);
+            assert!(
+                matches!(c.publishers, [Party::Node(_) | Party::Operator]),
+                "{}: {:?}",
+                c.name,
+                c.publishers
+            );
         }
     }
 
