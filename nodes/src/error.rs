@@ -42,6 +42,9 @@ pub enum NodeError {
     /// would be accepted.
     #[error("{input}: {reason}")]
     Rejected { input: String, reason: String },
+    /// A task, arm or node name that is not a name ([`crate::names`]): it never reaches a path.
+    #[error("{kind} {name}: {problem}")]
+    BadName { kind: &'static str, name: String, problem: String },
     /// A command for another arm than the one this node runs.
     #[error("{input} for arm {got:?}, but this {node} runs the {ours} arm")]
     WrongArm { input: &'static str, got: String, node: &'static str, ours: &'static str },

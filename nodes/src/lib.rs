@@ -10,6 +10,7 @@
 mod error;
 pub mod lab;
 pub mod lcm;
+pub mod names;
 pub mod runtime;
 pub mod shell;
 

@@ -21,17 +21,10 @@ fn trainer_refuses_too_few_demos_and_garbage() {
         "only the start"
     );
     let req = cdsp::TrainRequest { task: "pouring".into(), request_id: 4, ..Default::default() };
+    // A request that can never train is answered FAILED at once, never queued.
     let out = h.deliver(1, "TRAIN_REQUEST", &req.encode().unwrap());
-    assert_eq!(
-        cdsp::TrainStatus::decode(&on(&out, "TRAIN_STATUS")[0]).unwrap().state,
-        cdsp::TrainStatus::TRAINING
-    );
-    let out = h.advance_to(20_000);
-    let st = out
-        .iter()
-        .find(|o| o.channel == "TRAIN_STATUS")
-        .map(|o| cdsp::TrainStatus::decode(&o.data).unwrap())
-        .unwrap();
+    let st = cdsp::TrainStatus::decode(&on(&out, "TRAIN_STATUS")[0]).unwrap();
+    assert!(h.advance_to(20_000).iter().all(|o| o.channel != "TRAIN_STATUS"), "nothing was queued");
     assert_eq!(st.state, cdsp::TrainStatus::FAILED);
     assert!(st.message.contains("pouring"), "{}", st.message);
     assert!(!out.iter().any(|o| o.channel == "POSE_MODEL"), "no model without demonstrations");

@@ -20,8 +20,13 @@ struct Args {
     /// Also load the demonstrations already persisted in this dataset directory, for these tasks.
     #[arg(long)]
     dataset: Option<PathBuf>,
+    /// The tasks of --dataset to load (needed with it).
     #[arg(long, value_delimiter = ',')]
     tasks: Vec<String>,
+    /// Keep received demonstrations in this directory (DIR/<task>/demo_<id>.json) rather than
+    /// in memory; they are read back when a request trains on them.
+    #[arg(long)]
+    demo_store: Option<PathBuf>,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -33,7 +38,8 @@ fn main() -> anyhow::Result<()> {
         return Ok(());
     }
     let Some(models) = a.models else { anyhow::bail!("--models DIR is needed (or --spec FILE)") };
-    let cfg = TrainerConfig { models: Some(models), dataset: a.dataset, tasks: a.tasks };
+    let cfg =
+        TrainerConfig { models: Some(models), dataset: a.dataset, tasks: a.tasks, demo_store: a.demo_store };
     let node = Trainer::from_config(cfg)?;
     nodes::shell::run(node, &a.common.shell(Mode::Follower))?;
     Ok(())

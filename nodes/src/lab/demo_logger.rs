@@ -8,18 +8,22 @@
 //! demonstration is never lost.
 
 use super::registry as reg;
+use super::trainer::{MAX_DEMOS_PER_TASK, MAX_TASKS};
 use crate::runtime::{Context, Node};
 use crate::NodeError;
 use lcmtypes::cdsp;
 use learner::quat::{align_hemisphere, Quat};
 use nalgebra::Vector3;
 use robot::{Arm, ArmModel, Baxter, JointVector};
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 struct Recording {
     task: String,
     demo_id: i64,
     samples: Vec<(i64, JointVector)>,
+    /// The first sample refused (why): the demonstration is refused at STOP with it.
+    problem: Option<String>,
 }
 
 /// Demo logger settings (its table in the session spec, and what it publishes as its
@@ -46,6 +50,8 @@ pub struct DemoLogger {
     model: ArmModel,
     dir: Option<PathBuf>,
     rec: Option<Recording>,
+    /// The ids already saved, per task (the dataset's files at start, then every save).
+    saved_ids: BTreeMap<String, BTreeSet<i64>>,
     saved: u64,
     dropped: u64,
     last_note: String,
@@ -53,6 +59,9 @@ pub struct DemoLogger {
 
 /// Fewer samples than this is not a demonstration (0.2 s at 100 Hz).
 pub const MIN_SAMPLES: usize = 20;
+/// A recording longer than this (120 s at 100 Hz) is dropped: no demonstration is that long,
+/// and an endless one would hold the logger's memory.
+pub const MAX_SAMPLES: usize = 12_000;
 
 crate::node_input! {
     /// What the demo logger receives.
@@ -72,11 +81,13 @@ impl DemoLogger {
 
     /// A logger for `arm`, persisting into `dir` (None: publish only).
     pub fn new(arm: Arm, dir: Option<PathBuf>) -> Result<Self, NodeError> {
+        let saved_ids = dir.as_deref().map(saved_ids_in).unwrap_or_default();
         Ok(Self {
             arm,
             model: Baxter::new()?.arm(arm).clone(),
             dir,
             rec: None,
+            saved_ids,
             saved: 0,
             dropped: 0,
             last_note: String::new(),
@@ -96,16 +107,22 @@ impl DemoLogger {
             .rec
             .take()
             .ok_or_else(|| NodeError::rejected("STOP", "no recording in progress (START first)"))?;
+        if let Some(why) = &rec.problem {
+            self.dropped += 1;
+            self.last_note = format!("refused demo {} of {}: {why}", rec.demo_id, rec.task);
+            return Err(NodeError::rejected(format!("demo {} of {}", rec.demo_id, rec.task), why.clone()));
+        }
         let msg =
             build_demonstration(&self.model, self.arm, &rec.task, rec.demo_id, &rec.samples, ctx.now())?;
         if let Some(dir) = &self.dir {
-            let path = demo_file(dir, &msg.task, msg.demo_id);
+            let path = demo_file(dir, &msg.task, msg.demo_id)?;
             let json = serde_json::to_vec(&lcmtypes::LcmMessage::to_json(&msg)).map_err(|e| {
                 NodeError::rejected(format!("demo {} of {}", rec.demo_id, rec.task), e.to_string())
             })?;
             ctx.persist(path, json)?;
         }
         self.saved += 1;
+        self.saved_ids.entry(rec.task.clone()).or_default().insert(rec.demo_id);
         self.last_note = format!("saved demo {} of {} ({} samples)", rec.demo_id, rec.task, msg.num_samples);
         ctx.publish(&reg::DEMONSTRATION, &msg)
     }
@@ -115,42 +132,114 @@ impl DemoLogger {
 const OLD_DERIVATIVE_KEYS: [&str; 4] =
     ["linear_velocity", "angular_velocity", "linear_acceleration", "angular_acceleration"];
 
-/// Where demonstration `id` of `task` is persisted under the dataset directory `dir`.
-pub fn demo_file(dir: &Path, task: &str, id: i64) -> PathBuf {
-    dir.join(task).join(format!("demo_{id}.json"))
+/// Where demonstration `id` of `task` is persisted under the dataset directory `dir`; an error
+/// when `task` is not a name ([`crate::names`]).
+pub fn demo_file(dir: &Path, task: &str, id: i64) -> Result<PathBuf, NodeError> {
+    crate::names::file_under(dir, "task", task, &format!("demo_{id}.json"))
 }
 
-/// Loads every persisted demonstration of `task` from `dir`, in demo-id order.
-pub fn load_all(dir: &Path, task: &str) -> Result<Vec<cdsp::Demonstration>, NodeError> {
-    let d = dir.join(task);
-    let mut out = Vec::new();
-    let entries = match std::fs::read_dir(&d) {
-        Ok(e) => e,
-        Err(_) => return Ok(out),
-    };
-    for e in entries.flatten() {
-        let p = e.path();
-        if p.extension().is_some_and(|x| x == "json")
-            && !p.file_name().unwrap().to_string_lossy().starts_with('.')
-        {
-            let load =
-                |e: Box<dyn std::error::Error + Send + Sync>| NodeError::Load { path: p.clone(), source: e };
-            let text = std::fs::read_to_string(&p).map_err(|e| load(e.into()))?;
-            let mut v: serde_json::Value = serde_json::from_str(&text).map_err(|e| load(e.into()))?;
-            // Datasets written while demonstration_t carried derivatives: the trainer never used
-            // them (it differentiates the poses itself), so they are dropped, not refused.
-            if let Some(m) = v.as_object_mut() {
-                for k in OLD_DERIVATIVE_KEYS {
-                    m.remove(k);
-                }
-            }
-            let d =
-                <cdsp::Demonstration as lcmtypes::LcmMessage>::from_json(&v).map_err(|e| load(e.into()))?;
-            out.push(d);
+/// What [`load_dir`] found: the demonstrations that read back (with their files), in demo-id
+/// order, and why each other file was skipped.
+#[derive(Debug, Default)]
+pub struct Loaded {
+    /// Each demonstration and the file it came from.
+    pub demos: Vec<(PathBuf, cdsp::Demonstration)>,
+    /// One error per file that could not be read (it names the file).
+    pub skipped: Vec<NodeError>,
+}
+
+/// Parses one persisted demonstration (`path` names it in errors).
+pub fn parse_demo(path: &Path, bytes: &[u8]) -> Result<cdsp::Demonstration, NodeError> {
+    let load =
+        |e: Box<dyn std::error::Error + Send + Sync>| NodeError::Load { path: path.to_path_buf(), source: e };
+    let mut v: serde_json::Value = serde_json::from_slice(bytes).map_err(|e| load(e.into()))?;
+    // Datasets written while demonstration_t carried derivatives: the trainer never used
+    // them (it differentiates the poses itself), so they are dropped, not refused.
+    if let Some(m) = v.as_object_mut() {
+        for k in OLD_DERIVATIVE_KEYS {
+            m.remove(k);
         }
     }
-    out.sort_by_key(|d| d.demo_id);
+    <cdsp::Demonstration as lcmtypes::LcmMessage>::from_json(&v).map_err(|e| load(e.into()))
+}
+
+/// Reads every persisted demonstration of `task` under `dir` (`dir/<task>/*.json`); a file that
+/// cannot be read or parsed is skipped with its error, not fatal. No directory: nothing.
+pub fn load_dir(dir: &Path, task: &str) -> Result<Loaded, NodeError> {
+    crate::names::check_name("task", task)?;
+    let d = dir.join(task);
+    let mut out = Loaded::default();
+    let Ok(entries) = std::fs::read_dir(&d) else { return Ok(out) };
+    let mut paths: Vec<PathBuf> = entries
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| {
+            p.extension().is_some_and(|x| x == "json")
+                && !p.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.'))
+        })
+        .collect();
+    paths.sort();
+    for p in paths {
+        let read = std::fs::read(&p)
+            .map_err(|e| NodeError::Load { path: p.clone(), source: Box::new(e) })
+            .and_then(|b| parse_demo(&p, &b));
+        match read {
+            Ok(d) => out.demos.push((p, d)),
+            Err(e) => out.skipped.push(e),
+        }
+    }
+    out.demos.sort_by_key(|(_, d)| d.demo_id);
     Ok(out)
+}
+
+/// Loads every persisted demonstration of `task` from `dir`, in demo-id order; the first file
+/// that cannot be read is an error (plots and tools; the trainer skips bad files, [`load_dir`]).
+pub fn load_all(dir: &Path, task: &str) -> Result<Vec<cdsp::Demonstration>, NodeError> {
+    let mut l = load_dir(dir, task)?;
+    if !l.skipped.is_empty() {
+        return Err(l.skipped.remove(0));
+    }
+    Ok(l.demos.into_iter().map(|(_, d)| d).collect())
+}
+
+/// The demonstration ids already saved under a dataset directory (`DIR/<task>/demo_<id>.json`).
+fn saved_ids_in(dir: &Path) -> BTreeMap<String, BTreeSet<i64>> {
+    let mut out: BTreeMap<String, BTreeSet<i64>> = BTreeMap::new();
+    let Ok(tasks) = std::fs::read_dir(dir) else { return out };
+    for t in tasks.flatten() {
+        let task = t.file_name().to_string_lossy().into_owned();
+        if crate::names::check_name("task", &task).is_err() {
+            continue;
+        }
+        let Ok(files) = std::fs::read_dir(t.path()) else { continue };
+        for f in files.flatten() {
+            let name = f.file_name().to_string_lossy().into_owned();
+            if let Some(id) = name.strip_prefix("demo_").and_then(|n| n.strip_suffix(".json")) {
+                if let Ok(id) = id.parse() {
+                    out.entry(task.clone()).or_default().insert(id);
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Why a demonstration's samples are unusable: a non-finite time, position or orientation, or a
+/// time that does not increase (two publishers of `JOINT_STATE`, a clock that jumped back).
+pub fn check_samples(t: &[f64], position: &[[f64; 3]], orientation: &[[f64; 4]]) -> Result<(), String> {
+    if let Some(i) = t.iter().position(|x| !x.is_finite()) {
+        return Err(format!("sample {i}: time {} is not finite", t[i]));
+    }
+    if let Some(i) = t.windows(2).position(|w| w[1] <= w[0]) {
+        return Err(format!("sample {}: time {} s does not increase (previous {} s)", i + 1, t[i + 1], t[i]));
+    }
+    if let Some(i) = position.iter().position(|p| p.iter().any(|x| !x.is_finite())) {
+        return Err(format!("sample {i}: position {:?} is not finite", position[i]));
+    }
+    if let Some(i) = orientation.iter().position(|q| q.iter().any(|x| !x.is_finite())) {
+        return Err(format!("sample {i}: orientation {:?} is not finite", orientation[i]));
+    }
+    Ok(())
 }
 
 /// Turns recorded joint samples into a `demonstration_t` (see the module docs).
@@ -191,6 +280,9 @@ pub fn build_demonstration(
     align_hemisphere(&mut qs);
     let arr3 = |v: &Vector3<f64>| [v.x, v.y, v.z];
     let n = t.len();
+    let position: Vec<[f64; 3]> = pos.iter().map(arr3).collect();
+    let orientation: Vec<[f64; 4]> = qs.iter().map(|q| q.to_array()).collect();
+    check_samples(&t, &position, &orientation).map_err(|why| NodeError::rejected(what(), why))?;
     Ok(cdsp::Demonstration {
         utime,
         task: task.into(),
@@ -200,8 +292,8 @@ pub fn build_demonstration(
         num_joints: 7,
         joint_names: arm.joint_names().to_vec(),
         t,
-        position: pos.iter().map(arr3).collect(),
-        orientation: qs.iter().map(|q| q.to_array()).collect(),
+        position,
+        orientation,
         joint_angles: samples.iter().map(|(_, q)| q.to_vec()).collect(),
     })
 }
@@ -228,43 +320,86 @@ impl Node for DemoLogger {
                     if m.arm != self.arm.name() {
                         return Ok(());
                     }
-                    let q: JointVector = m.position.as_slice().try_into().map_err(|_| {
-                        NodeError::rejected("joint state", format!("{} joints, not 7", m.position.len()))
-                    })?;
-                    if q.iter().any(|x| !x.is_finite()) {
-                        return Err(NodeError::rejected("joint state", "non-finite angles"));
+                    let q = match <JointVector>::try_from(m.position.as_slice()) {
+                        Err(_) => Err(format!("{} joints, not 7", m.position.len())),
+                        Ok(q) if q.iter().any(|x| !x.is_finite()) => Err(format!("non-finite angles {q:?}")),
+                        Ok(q) => match r.samples.last() {
+                            Some(&(t, _)) if m.utime <= t => Err(format!(
+                                "time {} µs does not increase (previous {t} µs): two publishers of JOINT_STATE?",
+                                m.utime
+                            )),
+                            _ => Ok(q),
+                        },
+                    };
+                    let q = match q {
+                        Ok(q) => q,
+                        Err(why) => {
+                            let why = format!("joint state {}: {why}", r.samples.len());
+                            let e =
+                                NodeError::rejected(format!("demo {} of {}", r.demo_id, r.task), why.clone());
+                            r.problem.get_or_insert(why);
+                            return Err(e);
+                        }
+                    };
+                    if r.samples.len() >= MAX_SAMPLES {
+                        self.drop_recording(&format!("longer than {MAX_SAMPLES} samples"));
+                        return Err(NodeError::rejected(
+                            "recording",
+                            format!("over {MAX_SAMPLES} samples; dropped"),
+                        ));
                     }
                     r.samples.push((m.utime, q));
                 }
                 Ok(())
             }
-            DemoLoggerInput::DemoControl(m) => match m.action {
-                cdsp::DemoControl::START => {
-                    if m.arm != self.arm.name() {
-                        return Err(NodeError::WrongArm {
-                            input: "demo",
-                            got: m.arm,
-                            node: "logger",
-                            ours: self.arm.name(),
+            DemoLoggerInput::DemoControl(m) => {
+                match m.action {
+                    cdsp::DemoControl::START => {
+                        if m.arm != self.arm.name() {
+                            return Err(NodeError::WrongArm {
+                                input: "demo",
+                                got: m.arm,
+                                node: "logger",
+                                ours: self.arm.name(),
+                            });
+                        }
+                        crate::names::check_name("task", &m.task)?;
+                        if self.saved_ids.get(&m.task).is_some_and(|ids| ids.contains(&m.demo_id)) {
+                            return Err(NodeError::rejected(
+                                format!("demo START {} of {}", m.demo_id, m.task),
+                                "a demonstration with this id is already saved; ids are never reused",
+                            ));
+                        }
+                        let full = match self.saved_ids.get(&m.task) {
+                            Some(ids) => ids.len() >= MAX_DEMOS_PER_TASK,
+                            None => self.saved_ids.len() >= MAX_TASKS,
+                        };
+                        if full {
+                            return Err(NodeError::rejected(
+                            format!("demo START {} of {}", m.demo_id, m.task),
+                            format!("at most {MAX_TASKS} tasks of {MAX_DEMOS_PER_TASK} demonstrations are kept"),
+                        ));
+                        }
+                        self.drop_recording("interrupted by a new START");
+                        self.rec = Some(Recording {
+                            task: m.task,
+                            demo_id: m.demo_id,
+                            samples: Vec::new(),
+                            problem: None,
                         });
+                        Ok(())
                     }
-                    if m.task.is_empty() {
-                        return Err(NodeError::rejected("demo START", "no task name"));
+                    cdsp::DemoControl::STOP => self.finish(ctx),
+                    cdsp::DemoControl::DISCARD => {
+                        self.drop_recording("discarded");
+                        Ok(())
                     }
-                    self.drop_recording("interrupted by a new START");
-                    self.rec = Some(Recording { task: m.task, demo_id: m.demo_id, samples: Vec::new() });
-                    Ok(())
+                    other => Err(NodeError::rejected(
+                        "demo control",
+                        format!("unknown action {other} (START 1, STOP 2, DISCARD 3)"),
+                    )),
                 }
-                cdsp::DemoControl::STOP => self.finish(ctx),
-                cdsp::DemoControl::DISCARD => {
-                    self.drop_recording("discarded");
-                    Ok(())
-                }
-                other => Err(NodeError::rejected(
-                    "demo control",
-                    format!("unknown action {other} (START 1, STOP 2, DISCARD 3)"),
-                )),
-            },
+            }
         }
     }
 }
@@ -337,5 +472,46 @@ mod tests {
         h.deliver(4_020_000, reg::DEMO_CONTROL.name(), &control(cdsp::DemoControl::STOP, 3));
         assert_eq!(h.stats().errors, 2);
         assert_eq!(load_all(dir.path(), "t").unwrap().len(), 1);
+    }
+
+    fn record(h: &mut NodeHost<DemoLogger>, t0: i64, id: i64, times: impl Fn(i64) -> i64) {
+        h.deliver(t0, reg::DEMO_CONTROL.name(), &control(cdsp::DemoControl::START, id));
+        for k in 0..100 {
+            let mut q = super::super::driver::NEUTRAL;
+            q[0] += 0.3 * (k as f64 / 99.0);
+            h.deliver(t0 + k * 10_000, reg::JOINT_STATE.name(), &state(times(t0 + k * 10_000), q));
+        }
+        h.deliver(t0 + 1_500_000, reg::DEMO_CONTROL.name(), &control(cdsp::DemoControl::STOP, id));
+    }
+
+    #[test]
+    fn repeated_ids_bad_times_and_paths_are_refused_with_the_reason() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut h = NodeHost::new(DemoLogger::new(Arm::Left, Some(dir.path().into())).unwrap(), 1);
+        record(&mut h, 0, 1, |t| t);
+        let saved = std::fs::read(dir.path().join("t/demo_1.json")).unwrap();
+        // The same id again: refused at START, the saved file untouched.
+        record(&mut h, 2_000_000, 1, |t| t + 7);
+        assert!(h.last_error().unwrap().contains("no recording in progress"), "{:?}", h.last_error());
+        assert_eq!(std::fs::read(dir.path().join("t/demo_1.json")).unwrap(), saved);
+        assert!(h.node().status().contains("saved 1"), "{}", h.node().status());
+        // A second publisher of JOINT_STATE: times go back; refused at STOP with the reason.
+        record(&mut h, 4_000_000, 2, |t| if (t / 10_000) % 2 == 0 { t } else { t - 15_000 });
+        assert!(h.last_error().unwrap().contains("does not increase"), "{:?}", h.last_error());
+        assert!(!dir.path().join("t/demo_2.json").exists());
+        // A task that is a path is refused at START.
+        let esc = cdsp::DemoControl {
+            task: "../../escape".into(),
+            arm: "left".into(),
+            action: cdsp::DemoControl::START,
+            demo_id: 3,
+            ..Default::default()
+        };
+        h.deliver(6_000_000, reg::DEMO_CONTROL.name(), &esc.encode().unwrap());
+        assert!(h.last_error().unwrap().starts_with("task \"../../escape\""), "{:?}", h.last_error());
+        // A restarted logger knows the saved ids.
+        let mut h2 = NodeHost::new(DemoLogger::new(Arm::Left, Some(dir.path().into())).unwrap(), 1);
+        record(&mut h2, 0, 1, |t| t);
+        assert_eq!(std::fs::read(dir.path().join("t/demo_1.json")).unwrap(), saved);
     }
 }

@@ -151,6 +151,9 @@ impl PoseGenerator {
             );
             return self.fail_request(ctx, &r, why);
         }
+        if let Err(e) = crate::names::check_name("task", &r.task) {
+            return self.fail_request(ctx, &r, e);
+        }
         if !self.models.contains_key(&r.task) {
             let known: Vec<&String> = self.models.keys().collect();
             let why = NodeError::rejected(
@@ -328,6 +331,7 @@ impl Node for PoseGenerator {
             GeneratorInput::EndpointState(es) => self.on_endpoint(ctx, es),
             GeneratorInput::PlanRequest(r) => self.on_plan_request(ctx, r),
             GeneratorInput::PoseModel(m) => {
+                crate::names::check_name("task", &m.task)?;
                 let model = PoseModel::from_json(&format!("POSE_MODEL for {}", m.task), &m.model_json)?;
                 self.last = format!(
                     "model for {} ({})",

@@ -330,6 +330,13 @@ impl SessionSpec {
                 ));
             }
         }
+        self.nodes
+            .trainer
+            .settings
+            .check()
+            .map_err(|e| key_error(origin, "nodes.trainer.settings", e.to_string()))?;
+        crate::names::check_name("arm", &self.nodes.pose_generator.settings.arm)
+            .map_err(|e| key_error(origin, "nodes.pose_generator.settings.arm", e.to_string()))?;
         if self.demos < 2 {
             return Err(key_error(
                 origin,
@@ -480,6 +487,7 @@ impl SessionSpec {
             models: s.models.as_deref().map(|p| self.path(p)),
             dataset: s.dataset.as_deref().map(|p| self.path(p)),
             tasks: s.tasks.clone(),
+            demo_store: s.demo_store.as_deref().map(|p| self.path(p)),
         }
     }
 
@@ -568,6 +576,12 @@ mod tests {
         );
         assert!(err("demos = 1\n").contains("key `demos`: 1 demonstrations"));
         assert!(err("trials = 0\n").contains("key `trials`"));
+        let e = err("[nodes.trainer.settings]\ntasks = [\"../up\"]\ndataset = \"d\"\n");
+        assert!(e.contains("key `nodes.trainer.settings`: task \"../up\""), "{e}");
+        let e = err("[nodes.trainer.settings]\ndataset = \"d\"\n");
+        assert!(e.contains("no tasks to load"), "{e}");
+        let e = err("[nodes.pose_generator.settings]\narm = \"le/ft\"\n");
+        assert!(e.contains("key `nodes.pose_generator.settings.arm`: arm \"le/ft\""), "{e}");
         assert!(err("[nodes.trainer]\nheartbeat_ms = 0\n").contains("key `nodes.trainer.heartbeat_ms`"));
         assert!(
             err("[nodes.trainer]\nhost = \"lab-pc-2\"\n").contains("key `nodes.trainer.host`: \"lab-pc-2\"")

@@ -16,11 +16,19 @@ use crate::NodeError;
 use lcmtypes::cdsp;
 use learner::pose::{PoseDemo, PoseModel, PoseOptions};
 use learner::quat::Quat;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::path::PathBuf;
 
 /// Fewer demonstrations than this cannot be trained on.
 pub const MIN_DEMOS: usize = 2;
+/// Requests waiting to be trained; one more is answered FAILED "busy".
+pub const MAX_QUEUED: usize = 8;
+/// Request ids one queued request answers (its own and the duplicates collapsed into it).
+pub const MAX_WAITERS: usize = 16;
+/// Demonstrations kept per task; more are refused.
+pub const MAX_DEMOS_PER_TASK: usize = 64;
+/// Tasks with demonstrations; a demonstration of one more task is refused.
+pub const MAX_TASKS: usize = 16;
 
 crate::node_input! {
     /// What the trainer receives.
@@ -42,55 +50,273 @@ pub struct TrainerConfig {
     pub dataset: Option<PathBuf>,
     /// … for these tasks.
     pub tasks: Vec<String>,
+    /// Where received demonstrations are kept (`DIR/<task>/demo_<id>.json`) until a request
+    /// trains on them: the trainer holds only their index in memory. None: in memory (bounded
+    /// by [`MAX_TASKS`] × [`MAX_DEMOS_PER_TASK`]).
+    pub demo_store: Option<PathBuf>,
 }
 
 impl Default for TrainerConfig {
-    /// The lab's: models into `models` (of the session's output directory), no dataset.
+    /// The lab's: models into `models` and received demonstrations into `trainer_demos` (of the
+    /// session's output directory), no dataset.
     fn default() -> Self {
-        Self { models: Some("models".into()), dataset: None, tasks: Vec::new() }
+        Self {
+            models: Some("models".into()),
+            dataset: None,
+            tasks: Vec::new(),
+            demo_store: Some("trainer_demos".into()),
+        }
     }
+}
+
+impl TrainerConfig {
+    /// Checks what the types cannot: task names, and a dataset only with tasks to load from it.
+    pub fn check(&self) -> Result<(), NodeError> {
+        for t in &self.tasks {
+            crate::names::check_name("task", t)?;
+        }
+        if self.dataset.is_some() && self.tasks.is_empty() {
+            return Err(NodeError::rejected(
+                "trainer dataset",
+                "a dataset directory but no tasks to load from it: name them (--tasks a,b or `tasks` in the spec)",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Where one demonstration the trainer knows is.
+enum Stored {
+    /// On disk (the demo store, or the dataset it was loaded from at start).
+    File(PathBuf),
+    /// In memory (a trainer without a demo store).
+    Memory(Box<cdsp::Demonstration>),
+}
+
+/// A queued request and the ids it answers.
+struct Queued {
+    req: cdsp::TrainRequest,
+    waiters: Vec<i64>,
 }
 
 /// The trainer. See the module docs.
 pub struct Trainer {
-    demos: BTreeMap<String, BTreeMap<i64, cdsp::Demonstration>>,
-    queue: Vec<cdsp::TrainRequest>,
+    demos: BTreeMap<String, BTreeMap<i64, Stored>>,
+    queue: VecDeque<Queued>,
     cfg: TrainerConfig,
     models_dir: Option<PathBuf>,
     trained: u64,
     failed: u64,
+    busy: u64,
+    collapsed: u64,
+    skipped_files: Vec<String>,
     last: String,
 }
 
 impl Trainer {
-    /// A trainer as `cfg` says, with the demonstrations of `cfg.tasks` already in `cfg.dataset`.
+    /// A trainer as `cfg` says, indexing the demonstrations of `cfg.tasks` already in
+    /// `cfg.dataset`. A file there that cannot be read is reported (logged, and in the status)
+    /// and skipped: the trainer starts with the others.
     pub fn from_config(cfg: TrainerConfig) -> Result<Self, NodeError> {
-        let mut demos = Vec::new();
+        cfg.check()?;
+        let mut t = Self::new(cfg.models.clone(), Vec::new());
         if let Some(d) = &cfg.dataset {
-            for t in &cfg.tasks {
-                demos.extend(super::demo_logger::load_all(d, t)?);
+            for task in &cfg.tasks {
+                let loaded = super::demo_logger::load_dir(d, task)?;
+                for (path, demo) in loaded.demos {
+                    if let Err(e) = t.index(demo, Some(path)) {
+                        tracing::warn!("dataset: skipped: {e}");
+                        t.skipped_files.push(e.to_string());
+                    }
+                }
+                for e in loaded.skipped {
+                    tracing::warn!("dataset: skipped {e}");
+                    t.skipped_files.push(e.to_string());
+                }
             }
         }
-        let mut t = Self::new(cfg.models.clone(), demos);
         t.cfg = cfg;
         Ok(t)
     }
 
-    /// A trainer persisting models into `models_dir` (None: publish only), starting with `demos`.
+    /// A trainer persisting models into `models_dir` (None: publish only), starting with `demos`
+    /// (kept in memory, as every demonstration it receives: no demo store).
     pub fn new(models_dir: Option<PathBuf>, demos: Vec<cdsp::Demonstration>) -> Self {
         let mut t = Self {
             demos: BTreeMap::new(),
-            queue: Vec::new(),
-            cfg: TrainerConfig { models: models_dir.clone(), dataset: None, tasks: Vec::new() },
+            queue: VecDeque::new(),
+            cfg: TrainerConfig {
+                models: models_dir.clone(),
+                dataset: None,
+                tasks: Vec::new(),
+                demo_store: None,
+            },
             models_dir,
             trained: 0,
             failed: 0,
+            busy: 0,
+            collapsed: 0,
+            skipped_files: Vec::new(),
             last: String::new(),
         };
         for d in demos {
-            t.demos.entry(d.task.clone()).or_default().insert(d.demo_id, d);
+            if let Err(e) = t.index(d, None) {
+                tracing::warn!("skipped: {e}");
+            }
         }
         t
+    }
+
+    /// Files of the dataset that could not be read at start (each with why).
+    pub fn skipped_files(&self) -> &[String] {
+        &self.skipped_files
+    }
+
+    /// Checks a demonstration and adds it to the index: kept at `file` (already on disk) or in
+    /// memory. Refuses a repeated id (a saved demonstration is never replaced), an unusable
+    /// demonstration, and one beyond the limits.
+    fn index(&mut self, d: cdsp::Demonstration, file: Option<PathBuf>) -> Result<(), NodeError> {
+        check_demonstration(&d)?;
+        let what = || format!("demonstration {} of {}", d.demo_id, d.task);
+        if !self.demos.contains_key(&d.task) && self.demos.len() >= MAX_TASKS {
+            return Err(NodeError::rejected(what(), format!("already {MAX_TASKS} tasks (the limit)")));
+        }
+        let task = self.demos.entry(d.task.clone()).or_default();
+        if task.contains_key(&d.demo_id) {
+            return Err(NodeError::rejected(
+                what(),
+                "a demonstration with this id is already kept; ids are never reused",
+            ));
+        }
+        if task.len() >= MAX_DEMOS_PER_TASK {
+            return Err(NodeError::rejected(
+                what(),
+                format!("already {MAX_DEMOS_PER_TASK} of this task (the limit)"),
+            ));
+        }
+        let stored = match file {
+            Some(p) => Stored::File(p),
+            None => Stored::Memory(Box::new(d.clone())),
+        };
+        task.insert(d.demo_id, stored);
+        Ok(())
+    }
+
+    fn on_demonstration(&mut self, ctx: &mut Context<'_>, d: cdsp::Demonstration) -> Result<(), NodeError> {
+        crate::names::check_name("task", &d.task)?;
+        check_demonstration(&d)?;
+        if self.demos.get(&d.task).is_some_and(|t| t.contains_key(&d.demo_id)) {
+            // Checked before writing: a repeated id must not overwrite the kept file.
+            return Err(NodeError::rejected(
+                format!("demonstration {} of {}", d.demo_id, d.task),
+                "a demonstration with this id is already kept; ids are never reused",
+            ));
+        }
+        let file = match &self.cfg.demo_store {
+            Some(dir) if self.index_has_room(&d) => {
+                let path = super::demo_logger::demo_file(dir, &d.task, d.demo_id)?;
+                let json = serde_json::to_vec(&lcmtypes::LcmMessage::to_json(&d)).map_err(|e| {
+                    NodeError::rejected(format!("demonstration {} of {}", d.demo_id, d.task), e.to_string())
+                })?;
+                ctx.persist(&path, json)?;
+                Some(path)
+            }
+            _ => None,
+        };
+        self.index(d, file)
+    }
+
+    fn index_has_room(&self, d: &cdsp::Demonstration) -> bool {
+        match self.demos.get(&d.task) {
+            Some(t) => t.len() < MAX_DEMOS_PER_TASK,
+            None => self.demos.len() < MAX_TASKS,
+        }
+    }
+
+    /// Answers a request at once when it can never train, collapses it into an identical queued
+    /// one, queues it, or answers "busy" when [`MAX_QUEUED`] wait.
+    fn on_request(&mut self, ctx: &mut Context<'_>, r: cdsp::TrainRequest) -> Result<(), NodeError> {
+        let now = ctx.now();
+        let refuse = |ctx: &mut Context<'_>, why: String| {
+            let st = Self::status(&r, now, cdsp::TrainStatus::FAILED, 1.0, why, String::new());
+            ctx.publish(&reg::TRAIN_STATUS, &st)
+        };
+        if let Err(e) = crate::names::check_name("task", &r.task) {
+            self.failed += 1;
+            refuse(ctx, e.to_string())?;
+            return Err(e);
+        }
+        if let Err(e) = self.chosen_ids(&r) {
+            self.failed += 1;
+            return refuse(ctx, e.to_string());
+        }
+        if let Some(q) = self.queue.iter_mut().find(|q| same_training(&q.req, &r)) {
+            if q.waiters.contains(&r.request_id) {
+                self.collapsed += 1;
+                return Ok(());
+            }
+            if q.waiters.len() < MAX_WAITERS {
+                self.collapsed += 1;
+                let msg = format!("queued: training {:?} (as request {})", r.task, q.req.request_id);
+                q.waiters.push(r.request_id);
+                let st = Self::status(&r, now, cdsp::TrainStatus::TRAINING, 0.0, msg, String::new());
+                return ctx.publish(&reg::TRAIN_STATUS, &st);
+            }
+        }
+        if self.queue.len() >= MAX_QUEUED {
+            self.busy += 1;
+            return refuse(ctx, format!("busy: {MAX_QUEUED} requests are queued; ask again later"));
+        }
+        let msg = format!("queued: training {:?}", r.task);
+        let st = Self::status(&r, now, cdsp::TrainStatus::TRAINING, 0.0, msg, String::new());
+        ctx.publish(&reg::TRAIN_STATUS, &st)?;
+        self.queue.push_back(Queued { waiters: vec![r.request_id], req: r });
+        Ok(())
+    }
+
+    /// The demonstration ids a request trains on, or why it cannot train.
+    fn chosen_ids(&self, req: &cdsp::TrainRequest) -> Result<Vec<i64>, NodeError> {
+        let task = || format!("task {:?}", req.task);
+        let all =
+            self.demos.get(&req.task).ok_or_else(|| NodeError::rejected(task(), "no demonstrations"))?;
+        let ids: Vec<i64> = if req.demo_ids.is_empty() {
+            all.keys().copied().collect()
+        } else {
+            req.demo_ids
+                .iter()
+                .map(|id| {
+                    all.contains_key(id)
+                        .then_some(*id)
+                        .ok_or_else(|| NodeError::rejected(task(), format!("no demonstration {id}")))
+                })
+                .collect::<Result<_, _>>()?
+        };
+        if ids.len() < MIN_DEMOS {
+            return Err(NodeError::rejected(
+                task(),
+                format!("{} demonstration(s); at least {MIN_DEMOS} are needed", ids.len()),
+            ));
+        }
+        Ok(ids)
+    }
+
+    /// The demonstrations of a request, read back from where they are kept.
+    fn chosen(
+        &self,
+        ctx: &mut Context<'_>,
+        req: &cdsp::TrainRequest,
+    ) -> Result<Vec<cdsp::Demonstration>, NodeError> {
+        let ids = self.chosen_ids(req)?;
+        let all = &self.demos[&req.task];
+        ids.into_iter()
+            .map(|id| match &all[&id] {
+                Stored::Memory(d) => Ok((**d).clone()),
+                Stored::File(p) => {
+                    let bytes = ctx.load(p)?;
+                    super::demo_logger::parse_demo(p, &bytes)
+                }
+            })
+            .collect()
     }
 
     fn status(
@@ -112,26 +338,9 @@ impl Trainer {
         }
     }
 
-    fn train(&self, req: &cdsp::TrainRequest) -> Result<PoseModel, NodeError> {
+    fn train(&self, ctx: &mut Context<'_>, req: &cdsp::TrainRequest) -> Result<PoseModel, NodeError> {
         let task = || format!("task {:?}", req.task);
-        let all =
-            self.demos.get(&req.task).ok_or_else(|| NodeError::rejected(task(), "no demonstrations"))?;
-        let chosen: Vec<&cdsp::Demonstration> = if req.demo_ids.is_empty() {
-            all.values().collect()
-        } else {
-            req.demo_ids
-                .iter()
-                .map(|id| {
-                    all.get(id).ok_or_else(|| NodeError::rejected(task(), format!("no demonstration {id}")))
-                })
-                .collect::<Result<_, _>>()?
-        };
-        if chosen.len() < MIN_DEMOS {
-            return Err(NodeError::rejected(
-                task(),
-                format!("{} demonstration(s); at least {MIN_DEMOS} are needed", chosen.len()),
-            ));
-        }
+        let chosen = self.chosen(ctx, req)?;
         let demos: Vec<PoseDemo> = chosen
             .iter()
             .map(|d| PoseDemo {
@@ -241,35 +450,26 @@ impl Node for Trainer {
     }
     fn status(&self) -> String {
         let n: Vec<String> = self.demos.iter().map(|(t, d)| format!("{t}: {} demos", d.len())).collect();
-        format!("{}; trained {} failed {}; {}", n.join(", "), self.trained, self.failed, self.last)
+        let mut s = format!("{}; trained {} failed {}", n.join(", "), self.trained, self.failed);
+        if self.busy + self.collapsed > 0 || !self.queue.is_empty() {
+            s += &format!("; queued {} busy {} collapsed {}", self.queue.len(), self.busy, self.collapsed);
+        }
+        if !self.skipped_files.is_empty() {
+            s += &format!("; {} dataset file(s) skipped", self.skipped_files.len());
+        }
+        format!("{s}; {}", self.last)
     }
     fn on_message(&mut self, ctx: &mut Context<'_>, input: TrainerInput) -> Result<(), NodeError> {
         match input {
-            TrainerInput::Demonstration(d) => {
-                if d.num_samples < 2 || d.task.is_empty() {
-                    return Err(NodeError::rejected(
-                        format!("demonstration {} of {:?}", d.demo_id, d.task),
-                        "empty (no task, or fewer than 2 samples)",
-                    ));
-                }
-                self.demos.entry(d.task.clone()).or_default().insert(d.demo_id, d);
-                Ok(())
-            }
-            TrainerInput::TrainRequest(r) => {
-                let msg = format!("queued: training {:?}", r.task);
-                let st = Self::status(&r, ctx.now(), cdsp::TrainStatus::TRAINING, 0.0, msg, String::new());
-                ctx.publish(&reg::TRAIN_STATUS, &st)?;
-                self.queue.push(r);
-                Ok(())
-            }
+            TrainerInput::Demonstration(d) => self.on_demonstration(ctx, d),
+            TrainerInput::TrainRequest(r) => self.on_request(ctx, r),
         }
     }
     fn on_timer(&mut self, ctx: &mut Context<'_>, _id: TimerId) -> Result<(), NodeError> {
         if self.queue.is_empty() {
             return Ok(());
         }
-        let req = self.queue.remove(0);
-        let now = ctx.now();
+        let Some(Queued { req, waiters }) = self.queue.pop_front() else { return Ok(()) };
         match self.train_persist_publish(ctx, &req) {
             Ok((model, hash)) => {
                 self.trained += 1;
@@ -286,16 +486,13 @@ impl Node for Trainer {
                     note += ": slow, trials may time out; more or other demonstrations may help";
                     tracing::warn!(task = req.task, "{note}");
                 }
-                let st = Self::status(&req, now, cdsp::TrainStatus::DONE, 1.0, note, hash);
-                ctx.publish(&reg::TRAIN_STATUS, &st)
+                Self::answer(ctx, &req, &waiters, cdsp::TrainStatus::DONE, note, hash)
             }
             Err(why) => {
                 self.failed += 1;
                 self.last = format!("{}: {why}", req.task);
                 tracing::warn!("training {} failed: {why}", req.task);
-                let st =
-                    Self::status(&req, now, cdsp::TrainStatus::FAILED, 1.0, why.to_string(), String::new());
-                ctx.publish(&reg::TRAIN_STATUS, &st)?;
+                Self::answer(ctx, &req, &waiters, cdsp::TrainStatus::FAILED, why.to_string(), String::new())?;
                 // A bad request is answered by the status; a model that could not be written or
                 // sent is the node's own failure, counted as its error too.
                 match why {
@@ -308,6 +505,23 @@ impl Node for Trainer {
 }
 
 impl Trainer {
+    /// The final status of a request, for its own id and every duplicate collapsed into it.
+    fn answer(
+        ctx: &mut Context<'_>,
+        req: &cdsp::TrainRequest,
+        waiters: &[i64],
+        state: i32,
+        message: String,
+        hash: String,
+    ) -> Result<(), NodeError> {
+        for &id in waiters {
+            let r = cdsp::TrainRequest { request_id: id, ..req.clone() };
+            let st = Self::status(&r, ctx.now(), state, 1.0, message.clone(), hash.clone());
+            ctx.publish(&reg::TRAIN_STATUS, &st)?;
+        }
+        Ok(())
+    }
+
     /// Trains `req`, persists the model (when the trainer has a models directory) and publishes
     /// it; returns the model and its content hash.
     fn train_persist_publish(
@@ -315,14 +529,42 @@ impl Trainer {
         ctx: &mut Context<'_>,
         req: &cdsp::TrainRequest,
     ) -> Result<(PoseModel, String), NodeError> {
-        let model = self.train(req)?;
+        let model = self.train(ctx, req)?;
         let msg = Self::model_message(req, &model, ctx.now());
         if let Some(dir) = &self.models_dir {
-            ctx.persist(dir.join(format!("{}.json", req.task)), msg.model_json.clone().into_bytes())?;
+            ctx.persist(
+                crate::names::json_under(dir, "task", &req.task)?,
+                msg.model_json.clone().into_bytes(),
+            )?;
         }
         ctx.publish(&reg::POSE_MODEL, &msg)?;
         Ok((model, msg.certificate.content_hash))
     }
+}
+
+/// Two requests that would train the same model.
+fn same_training(a: &cdsp::TrainRequest, b: &cdsp::TrainRequest) -> bool {
+    (a.task.as_str(), a.k_position, a.k_orientation, a.seed, &a.demo_ids)
+        == (b.task.as_str(), b.k_position, b.k_orientation, b.seed, &b.demo_ids)
+}
+
+/// What the trainer needs of a demonstration: a name, at least 2 and at most
+/// [`super::demo_logger::MAX_SAMPLES`] samples, finite values and strictly increasing times.
+pub fn check_demonstration(d: &cdsp::Demonstration) -> Result<(), NodeError> {
+    crate::names::check_name("task", &d.task)?;
+    let what = || format!("demonstration {} of {}", d.demo_id, d.task);
+    let n = d.num_samples.max(0) as usize;
+    if n < 2 {
+        return Err(NodeError::rejected(what(), "fewer than 2 samples"));
+    }
+    if n > super::demo_logger::MAX_SAMPLES {
+        return Err(NodeError::rejected(
+            what(),
+            format!("{n} samples; at most {} are kept", super::demo_logger::MAX_SAMPLES),
+        ));
+    }
+    super::demo_logger::check_samples(&d.t, &d.position, &d.orientation)
+        .map_err(|why| NodeError::rejected(what(), why))
 }
 
 /// Above this settling time (s) the trainer warns. Calibrated on the lab's models: 7–16 s for
@@ -347,7 +589,103 @@ pub fn orientation_settling_s(m: &PoseModel) -> f64 {
 mod tests {
     use super::*;
     use crate::lab::tasks;
+    use crate::runtime::NodeHost;
+    use lcmtypes::LcmMessage;
     use rand::SeedableRng;
+
+    fn demo(task: &str, id: i64) -> cdsp::Demonstration {
+        let n = 30;
+        cdsp::Demonstration {
+            task: task.into(),
+            demo_id: id,
+            arm: "left".into(),
+            num_samples: n,
+            t: (0..n).map(|i| i as f64 * 0.01).collect(),
+            position: (0..n).map(|i| [0.5 + i as f64 * 1e-3, 0.1, 0.2]).collect(),
+            orientation: vec![[1.0, 0.0, 0.0, 0.0]; n as usize],
+            joint_angles: vec![Vec::new(); n as usize],
+            ..Default::default()
+        }
+    }
+
+    fn statuses(out: &[crate::runtime::Outgoing]) -> Vec<cdsp::TrainStatus> {
+        out.iter()
+            .filter(|o| o.channel == reg::TRAIN_STATUS.name())
+            .map(|o| cdsp::TrainStatus::decode(&o.data).unwrap())
+            .collect()
+    }
+
+    #[test]
+    fn demos_go_to_the_store_repeats_are_refused_and_requests_are_bounded() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg =
+            TrainerConfig { models: None, demo_store: Some(dir.path().into()), ..TrainerConfig::default() };
+        let mut h = NodeHost::new(Trainer::from_config(cfg).unwrap(), 1);
+        for id in [1, 2] {
+            h.deliver(0, reg::DEMONSTRATION.name(), &demo("pouring", id).encode().unwrap());
+        }
+        assert!(dir.path().join("pouring/demo_2.json").exists(), "kept on disk");
+        assert_eq!(h.stats().errors, 0, "{:?}", h.last_error());
+        // A repeated id is refused and the kept file is untouched.
+        let before = std::fs::read(dir.path().join("pouring/demo_1.json")).unwrap();
+        let mut again = demo("pouring", 1);
+        again.position[0][0] = 9.0;
+        h.deliver(1, reg::DEMONSTRATION.name(), &again.encode().unwrap());
+        assert!(h.last_error().unwrap().contains("already kept"), "{:?}", h.last_error());
+        assert_eq!(std::fs::read(dir.path().join("pouring/demo_1.json")).unwrap(), before);
+        // Non-increasing times, NaN and a path for a task are refused with the reason.
+        let mut back = demo("pouring", 3);
+        back.t[5] = back.t[4];
+        h.deliver(2, reg::DEMONSTRATION.name(), &back.encode().unwrap());
+        assert!(h.last_error().unwrap().contains("sample 5: time"), "{:?}", h.last_error());
+        let mut nan = demo("pouring", 4);
+        nan.position[3][1] = f64::NAN;
+        h.deliver(3, reg::DEMONSTRATION.name(), &nan.encode().unwrap());
+        assert!(h.last_error().unwrap().contains("not finite"), "{:?}", h.last_error());
+        h.deliver(4, reg::DEMONSTRATION.name(), &demo("../../escape", 1).encode().unwrap());
+        assert!(h.last_error().unwrap().starts_with("task \"../../escape\""), "{:?}", h.last_error());
+        assert!(!dir.path().parent().unwrap().join("escape").exists());
+        // Duplicates collapse into the queued request; beyond MAX_QUEUED the answer is "busy".
+        let req = |id: i64, seed: i64| {
+            cdsp::TrainRequest { request_id: id, task: "pouring".into(), seed, ..Default::default() }
+                .encode()
+                .unwrap()
+        };
+        let mut answers = Vec::new();
+        for id in 0..5 {
+            answers.extend(statuses(&h.deliver(10, reg::TRAIN_REQUEST.name(), &req(id, 0))));
+        }
+        for id in 5..5 + MAX_QUEUED as i64 {
+            answers.extend(statuses(&h.deliver(10, reg::TRAIN_REQUEST.name(), &req(id, id))));
+        }
+        assert_eq!(answers.len(), 5 + MAX_QUEUED, "every request is answered at once");
+        assert!(answers[1].message.contains("as request 0"), "{}", answers[1].message);
+        let busy: Vec<_> = answers.iter().filter(|a| a.message.starts_with("busy")).collect();
+        assert_eq!(busy.len(), 1, "{answers:?}");
+        assert_eq!(busy[0].state, cdsp::TrainStatus::FAILED);
+        assert!(h.node().status().contains("queued 8 busy 1 collapsed 4"), "{}", h.node().status());
+    }
+
+    #[test]
+    fn a_bad_dataset_file_is_skipped_and_a_dataset_needs_tasks() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path().join("pouring");
+        std::fs::create_dir_all(&d).unwrap();
+        std::fs::write(d.join("demo_1.json"), demo("pouring", 1).to_json().to_string()).unwrap();
+        std::fs::write(d.join("demo_2.json"), b"{\"task\": \"pour").unwrap();
+        let cfg = |tasks: Vec<String>| TrainerConfig {
+            models: None,
+            dataset: Some(dir.path().into()),
+            tasks,
+            demo_store: None,
+        };
+        let t = Trainer::from_config(cfg(vec!["pouring".into()])).unwrap();
+        assert_eq!(t.skipped_files().len(), 1);
+        assert!(t.skipped_files()[0].contains("demo_2.json"), "{:?}", t.skipped_files());
+        assert!(t.status().contains("pouring: 1 demos") && t.status().contains("1 dataset file(s) skipped"));
+        let e = Trainer::from_config(cfg(Vec::new())).err().unwrap().to_string();
+        assert!(e.contains("no tasks to load"), "{e}");
+    }
 
     #[test]
     fn wire_insertion_orientation_settles_without_a_warning() {

@@ -111,6 +111,12 @@ impl Context<'_> {
     pub fn persist(&mut self, path: impl Into<PathBuf>, bytes: Vec<u8>) -> Result<(), NodeError> {
         self.persistence.apply(PersistRequest { utime: self.now, path: path.into(), bytes })
     }
+    /// Reads back a file the node persisted earlier (or one that was on disk before it started):
+    /// from disk in live and lockstep runs; in a replay, what the node asked to persist, else the
+    /// disk. A missing or unreadable file is a [`NodeError::Load`].
+    pub fn load(&mut self, path: &std::path::Path) -> Result<Vec<u8>, NodeError> {
+        self.persistence.load(path)
+    }
     /// Asks the executor to stop after this event (e.g. a one-shot tool node).
     pub fn request_stop(&mut self) {
         *self.stop = true;

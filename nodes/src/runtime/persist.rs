@@ -88,8 +88,13 @@ pub enum Persistence {
 }
 
 impl Persistence {
-    /// Applies one request.
+    /// Applies one request. A path with a `..` component is refused whatever the executor: a
+    /// node's files stay under the directories it was configured with.
     pub fn apply(&mut self, req: PersistRequest) -> Result<(), crate::NodeError> {
+        if req.path.components().any(|c| c == std::path::Component::ParentDir) {
+            let source = std::io::Error::new(std::io::ErrorKind::InvalidInput, "a `..` in the path");
+            return Err(crate::NodeError::Persist { path: req.path, source });
+        }
         match self {
             Self::Disk => write_atomic(&req.path, &req.bytes, Durability::Durable)
                 .map_err(|source| crate::NodeError::Persist { path: req.path, source }),
@@ -98,6 +103,17 @@ impl Persistence {
                 Ok(())
             }
         }
+    }
+    /// Reads `path` back: the last recorded request for it ([`Persistence::Record`]), else the
+    /// file on disk.
+    pub fn load(&self, path: &Path) -> Result<Vec<u8>, crate::NodeError> {
+        if let Self::Record(v) = self {
+            if let Some(r) = v.iter().rev().find(|r| r.path == path) {
+                return Ok(r.bytes.clone());
+            }
+        }
+        std::fs::read(path)
+            .map_err(|e| crate::NodeError::Load { path: path.to_path_buf(), source: Box::new(e) })
     }
     /// The recorded requests (empty for [`Persistence::Disk`]).
     pub fn recorded(&self) -> &[PersistRequest] {
@@ -150,5 +166,17 @@ mod tests {
         assert!(!path.exists());
         assert_eq!(rec.recorded().len(), 1);
         assert_eq!(rec.recorded()[0].utime, 3);
+        assert_eq!(rec.load(&path).unwrap(), b"m");
+        assert!(rec.load(&dir.path().join("other.json")).is_err());
+    }
+
+    #[test]
+    fn a_path_that_climbs_out_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut disk = Persistence::Disk;
+        let path = dir.path().join("sub/../../escape.json");
+        let err = disk.apply(PersistRequest { utime: 0, path, bytes: b"x".to_vec() }).unwrap_err();
+        assert!(err.to_string().contains("a `..` in the path"), "{err}");
+        assert!(!dir.path().parent().unwrap().join("escape.json").exists());
     }
 }

@@ -181,7 +181,8 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
     let results = session.report.clone().context("the demonstrator writes no results")?;
     let demos_dir = spec.demo_logger_config().dataset;
     let models_dir = spec.trainer_config().models;
-    for d in [demos_dir.clone(), models_dir.clone(), Some(out.join("plots"))].into_iter().flatten() {
+    let store = spec.trainer_config().demo_store;
+    for d in [demos_dir.clone(), models_dir.clone(), store, Some(out.join("plots"))].into_iter().flatten() {
         let _ = std::fs::remove_dir_all(d);
     }
     let status_file = spec.status_file();
