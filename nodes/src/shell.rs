@@ -127,6 +127,7 @@ pub fn run<N: Node>(node: N, opts: &ShellOptions) -> Result<NodeStats, NodeError
                 run_for: None,
                 record_inputs: opts.record_inputs.clone(),
                 record_outputs: opts.record_outputs.clone(),
+                policy: crate::lab::registry::inbox_policy,
             };
             run_live_host(host, &lo, lcm, stop).map_err(NodeError::from)
         }

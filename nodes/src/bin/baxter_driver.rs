@@ -29,6 +29,10 @@ struct Args {
     /// Standard deviation of the joint-angle measurement noise (rad).
     #[arg(long, default_value_t = 0.0)]
     noise_rad: f64,
+    /// Act on PERTURB and SESSION_END, which anyone on the group can send (on by itself with
+    /// --lockstep; off otherwise: a live driver refuses them).
+    #[arg(long)]
+    test_channels: bool,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -43,6 +47,7 @@ fn main() -> anyhow::Result<()> {
     let mut cfg = DriverConfig::default();
     cfg.emulator.seed = a.noise_seed;
     cfg.emulator.position_noise_std = a.noise_rad;
+    cfg.test_channels = a.test_channels || a.common.lockstep;
     let node = BaxterDriver::new(cfg)?;
     let opts = a.common.shell(Mode::Master {
         followers: a.followers.clone(),

@@ -7,8 +7,15 @@
 //! (100 Hz by default): `JOINT_STATE` and `ENDPOINT_STATE` (gripper pose and twist in `base`).
 //!
 //! Safety no command can override: the emulator's joint-position and speed limits, the 0.2 s
-//! command timeout (then it holds), and a workspace box that pose commands are clamped into.
-//! In lockstep simulated time the driver is the master: its state timer is the world clock.
+//! command timeout (then it holds) for joint and pose commands and for teaching alike, and a
+//! workspace box: pose commands and teaching targets are clamped into it, a position command
+//! whose gripper pose would leave it is refused, and a velocity motion that leaves it is stopped.
+//! Teaching overrides commands; a command that arrives while teaching is refused with a reason,
+//! never ignored silently. `PERTURB` and `SESSION_END` are test channels (anyone on the group
+//! can send them): a driver acts on them only with `test_channels` set, which the session spec
+//! does for lockstep sessions and for sessions that push the arm; otherwise they are refused
+//! and counted. In lockstep simulated time the driver is the master: its state timer is the
+//! world clock.
 //!
 //! ```
 //! use nodes::lab::driver::{BaxterDriver, DriverConfig};
@@ -49,6 +56,8 @@ pub struct DriverConfig {
     pub workspace: ([f64; 3], [f64; 3]),
     /// A pose command farther than this from the current pose (m, rad) uses global IK.
     pub jump: (f64, f64),
+    /// Act on `PERTURB` and `SESSION_END` (lockstep and test sessions): see the module docs.
+    pub test_channels: bool,
 }
 
 /// [`EmulatorConfig`] (of the `robot` crate, which has no serde) as the spec and the
@@ -79,6 +88,7 @@ impl Default for DriverConfig {
             emulator: EmulatorConfig::default(),
             workspace: ([0.2, -0.2, -0.35], [1.1, 1.2, 0.7]),
             jump: (0.05, 0.5),
+            test_channels: false,
         }
     }
 }
@@ -93,6 +103,12 @@ pub struct DriverCounters {
     pub ik_approximate: u64,
     pub clamped_commands: u64,
     pub workspace_clamps: u64,
+    /// Commands refused: outside the workspace, while teaching, or test channels off.
+    pub refused: u64,
+    /// Teaching sessions ended because no `TEACH_GUIDE` came within the command timeout.
+    pub teach_timeouts: u64,
+    /// Velocity motions stopped at the workspace box.
+    pub workspace_stops: u64,
 }
 
 /// The driver node. See the module docs.
@@ -106,6 +122,8 @@ pub struct BaxterDriver {
     clamped_since_state: bool,
     counters: DriverCounters,
     ik_opts: IkOptions,
+    /// When the last active `TEACH_GUIDE` came (teaching times out like any command).
+    last_teach: Option<i64>,
 }
 
 const STATE_TIMER: TimerId = 0;
@@ -149,6 +167,7 @@ impl BaxterDriver {
                 tol_rotation: 1e-8,
                 ..IkOptions::default()
             },
+            last_teach: None,
         })
     }
 
@@ -231,6 +250,26 @@ impl BaxterDriver {
         Ok(())
     }
 
+    /// Teaching ends when no `TEACH_GUIDE` came within the command timeout; a velocity motion
+    /// that took the gripper out of the workspace box is stopped where it is.
+    fn enforce_timeouts_and_box(&mut self, now: i64) -> Result<(), NodeError> {
+        let timeout_us = (self.cfg.emulator.command_timeout_s * 1e6) as i64;
+        if self.emu.teaching() && self.last_teach.is_none_or(|t| now - t > timeout_us) {
+            self.counters.teach_timeouts += 1;
+            self.last_teach = None;
+            self.emu.set_teaching_target(None)?;
+            self.emu.set_teaching(false);
+        }
+        if let robot::emulator::ControlState::Commanded(JointMode::Velocity) = self.emu.control() {
+            let q = self.measured_q();
+            if !self.in_workspace(&self.model.fk(&q)?.position) {
+                self.counters.workspace_stops += 1;
+                self.emu.command(&robot::JointCommand::raw_position_all(&q))?;
+            }
+        }
+        Ok(())
+    }
+
     fn on_pose_command(&mut self, m: cdsp::PoseCommand) -> Result<(), NodeError> {
         self.check_arm(&m.arm)?;
         self.counters.pose_commands += 1;
@@ -290,11 +329,74 @@ impl BaxterDriver {
         }
     }
 
+    fn test_channel(&mut self, channel: &str) -> Result<(), NodeError> {
+        if self.cfg.test_channels {
+            return Ok(());
+        }
+        Err(self.refuse(
+            channel,
+            "a test channel: this driver acts on it only in lockstep or test sessions (test_channels)".into(),
+        ))
+    }
+
+    fn in_workspace(&self, p: &Vector3<f64>) -> bool {
+        let (lo, hi) = self.cfg.workspace;
+        (0..3).all(|i| p[i] >= lo[i] && p[i] <= hi[i])
+    }
+
+    fn refuse(&mut self, input: &str, reason: String) -> NodeError {
+        self.counters.refused += 1;
+        NodeError::rejected(input, reason)
+    }
+
+    /// Teaching overrides commands: say so rather than ignore one.
+    fn refuse_while_teaching(&mut self, input: &str) -> Result<(), NodeError> {
+        if self.emu.teaching() {
+            return Err(self.refuse(
+                input,
+                "not acted on while teaching (TEACH_GUIDE active = false ends it, or it times out)".into(),
+            ));
+        }
+        Ok(())
+    }
+
     fn on_joint_command(&mut self, m: cdsp::JointCommand) -> Result<(), NodeError> {
         self.check_arm(&m.arm)?;
         self.counters.joint_commands += 1;
-        self.ik_seed = None;
         let mode = JointMode::from_code(m.mode)?;
+        if !m.speed_ratio.is_finite() {
+            return Err(self
+                .refuse("joint command", format!("speed_ratio {} is not a number in 0..1", m.speed_ratio)));
+        }
+        self.refuse_while_teaching("joint command")?;
+        if matches!(mode, JointMode::Position | JointMode::RawPosition) {
+            // Where the gripper would end: the named joints at their (limit-clamped) targets,
+            // the others where they are.
+            let mut q = self.measured_q();
+            let joints = self.model.joints();
+            let idx: Vec<usize> = if m.names.is_empty() {
+                (0..q.len()).collect()
+            } else {
+                m.names.iter().map(|n| self.model.joint_index(n)).collect::<Result<_, _>>()?
+            };
+            if idx.len() == m.command.len() && m.command.iter().all(|v| v.is_finite()) {
+                for (k, &i) in idx.iter().enumerate() {
+                    q[i] = m.command[k].clamp(joints[i].lower, joints[i].upper);
+                }
+                let p = self.model.fk(&q)?.position;
+                if !self.in_workspace(&p) {
+                    return Err(self.refuse(
+                        "joint command",
+                        format!(
+                            "the gripper would be at {:.3?} m, outside the workspace box {:?}",
+                            [p.x, p.y, p.z],
+                            self.cfg.workspace
+                        ),
+                    ));
+                }
+            }
+        }
+        self.ik_seed = None;
         if mode == JointMode::Position && m.speed_ratio > 0.0 {
             self.emu.set_speed_ratio(m.speed_ratio)?;
         }
@@ -307,15 +409,23 @@ impl BaxterDriver {
         Ok(())
     }
 
-    fn on_teach_guide(&mut self, m: cdsp::TeachGuide) -> Result<(), NodeError> {
+    fn on_teach_guide(&mut self, now: i64, m: cdsp::TeachGuide) -> Result<(), NodeError> {
         self.check_arm(&m.arm)?;
         if !m.active {
+            self.last_teach = None;
             self.emu.set_teaching_target(None)?;
             self.emu.set_teaching(false);
             return Ok(());
         }
-        let p = vec3("teach guide position", &m.position)?;
+        let mut p = vec3("teach guide position", &m.position)?;
         let q = quat("teach guide orientation", &m.orientation)?;
+        let (lo, hi) = self.cfg.workspace;
+        let inside = Vector3::new(p.x.clamp(lo[0], hi[0]), p.y.clamp(lo[1], hi[1]), p.z.clamp(lo[2], hi[2]));
+        if inside != p {
+            self.counters.workspace_clamps += 1;
+            p = inside;
+        }
+        self.last_teach = Some(now);
         self.emu.set_teaching(true);
         Ok(self.emu.set_teaching_target(Some(TeachTarget::pose(&Pose { position: p, orientation: q })))?)
     }
@@ -335,7 +445,7 @@ impl Node for BaxterDriver {
     fn status(&self) -> String {
         let c = self.counters;
         format!(
-            "{:?}; pose cmds {} joint cmds {} ik failures {} approximate {} clamped {} workspace clamps {} limit hits {}",
+            "{:?}; pose cmds {} joint cmds {} ik failures {} approximate {} clamped {} workspace clamps {} limit hits {} refused {} teach timeouts {} workspace stops {}",
             self.emu.control(),
             c.pose_commands,
             c.joint_commands,
@@ -343,19 +453,27 @@ impl Node for BaxterDriver {
             c.ik_approximate,
             c.clamped_commands,
             c.workspace_clamps,
-            self.emu.state().limit_hits
+            self.emu.state().limit_hits,
+            c.refused,
+            c.teach_timeouts,
+            c.workspace_stops
         )
     }
     fn on_message(&mut self, ctx: &mut Context<'_>, input: DriverInput) -> Result<(), NodeError> {
         match input {
-            DriverInput::PoseCommand(m) => self.on_pose_command(m),
+            DriverInput::PoseCommand(m) => {
+                self.refuse_while_teaching("pose command")?;
+                self.on_pose_command(m)
+            }
             DriverInput::JointCommand(m) => self.on_joint_command(m),
-            DriverInput::TeachGuide(m) => self.on_teach_guide(m),
+            DriverInput::TeachGuide(m) => self.on_teach_guide(ctx.now(), m),
             DriverInput::Perturb(m) => {
+                self.test_channel("PERTURB")?;
                 self.check_arm(&m.arm)?;
                 Ok(self.emu.displace(&m.command)?)
             }
             DriverInput::SessionEnd(_) => {
+                self.test_channel("SESSION_END")?;
                 ctx.request_stop();
                 Ok(())
             }
@@ -371,6 +489,7 @@ impl Node for BaxterDriver {
             }
         }
         self.last_step = Some(now);
+        self.enforce_timeouts_and_box(now)?;
         // The state goes out even when the step failed (it says where the arm is); the failure is
         // the timer's error.
         self.publish_state(ctx)?;
@@ -498,5 +617,74 @@ mod tests {
         assert_eq!(js.mode, cdsp::JointState::TEACH);
         let err = (Vector3::from(last_endpoint(&out).position) - goal.position).norm();
         assert!(err < 0.005, "teaching error {err}");
+    }
+
+    #[test]
+    fn test_channels_teach_timeout_and_the_box_hold_on_a_live_driver() {
+        let d = BaxterDriver::new(DriverConfig::default()).unwrap();
+        let start = d.model.fk(&NEUTRAL).unwrap();
+        let mut h = NodeHost::new(d, 1);
+        h.advance_to(0);
+        let push = cdsp::JointCommand {
+            arm: "left".into(),
+            num_joints: 7,
+            names: Arm::Left.joint_names().to_vec(),
+            command: vec![3.0; 7],
+            ..Default::default()
+        };
+        h.deliver(1, reg::PERTURB.name(), &push.encode().unwrap());
+        assert_eq!(h.node().emulator().state().position, NEUTRAL, "PERTURB refused");
+        h.deliver(2, reg::SESSION_END.name(), &cdsp::SimClock::new(0, 0).encode().unwrap());
+        h.deliver(3, reg::SESSION_END.name(), b"\x01");
+        assert!(!h.stop_requested(), "SESSION_END refused, garbage undecodable");
+        assert!(h.last_error().unwrap().contains("test channel") || h.stats().undecodable == 1);
+        // NaN speed ratio: refused with a reason.
+        let mut jc = cdsp::JointCommand {
+            arm: "left".into(),
+            mode: cdsp::JointCommand::POSITION,
+            num_joints: 7,
+            names: Arm::Left.joint_names().to_vec(),
+            command: NEUTRAL.to_vec(),
+            speed_ratio: f64::NAN,
+            utime: 0,
+        };
+        h.deliver(4, reg::JOINT_COMMAND.name(), &jc.encode().unwrap());
+        assert!(h.last_error().unwrap().contains("speed_ratio NaN"), "{:?}", h.last_error());
+        // A joint command whose gripper pose leaves the box (s1 far down) is refused.
+        jc.speed_ratio = 0.5;
+        jc.command[1] = 1.0;
+        jc.command[3] = 0.0;
+        h.deliver(5, reg::JOINT_COMMAND.name(), &jc.encode().unwrap());
+        assert!(h.last_error().unwrap().contains("outside the workspace box"), "{:?}", h.last_error());
+        // Teaching towards a target far outside the box: pulled only to the box; it times out
+        // 0.2 s after the last guide, and commands while teaching are refused, not ignored.
+        let guide = cdsp::TeachGuide {
+            arm: "left".into(),
+            active: true,
+            position: [start.position.x, start.position.y, 3.0],
+            orientation: start.wxyz(),
+            ..Default::default()
+        };
+        let mut t = 10_000;
+        for _ in 0..300 {
+            h.deliver(t, reg::TEACH_GUIDE.name(), &guide.encode().unwrap());
+            h.advance_to(t);
+            t += 10_000;
+        }
+        let z = h.node().model.fk(&h.node().emulator().state().position).unwrap().position.z;
+        assert!(z <= DriverConfig::default().workspace.1[2] + 0.005, "pulled to z = {z}");
+        h.deliver(t, reg::POSE_COMMAND.name(), &pose_cmd(&start));
+        assert!(h.last_error().unwrap().contains("while teaching"), "{:?}", h.last_error());
+        h.advance_to(t + 300_000);
+        assert_eq!(h.node().counters().teach_timeouts, 1);
+        assert_ne!(h.node().emulator().control(), robot::emulator::ControlState::Teaching);
+        let errors = h.stats().errors;
+        h.deliver(t + 310_000, reg::POSE_COMMAND.name(), &pose_cmd(&start));
+        assert_eq!(h.stats().errors, errors, "commands obeyed again: {:?}", h.last_error());
+        // With test channels on (lockstep, tests) PERTURB and SESSION_END work.
+        let cfg = DriverConfig { test_channels: true, ..DriverConfig::default() };
+        let mut h = NodeHost::new(BaxterDriver::new(cfg).unwrap(), 1);
+        h.deliver(0, reg::SESSION_END.name(), &cdsp::SimClock::new(0, 0).encode().unwrap());
+        assert!(h.stop_requested());
     }
 }

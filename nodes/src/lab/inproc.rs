@@ -89,7 +89,7 @@ pub fn run(
     max_ticks: i64,
     data_dir: Option<std::path::PathBuf>,
 ) -> Result<Session, NodeError> {
-    let driver = BaxterDriver::new(DriverConfig::default())?;
+    let driver = BaxterDriver::new(DriverConfig { test_channels: true, ..DriverConfig::default() })?;
     let driver_subs = driver.subscriptions();
     let seed_of = |n| derive_seed(seed, n);
     let mut master = Master::new(

@@ -19,6 +19,7 @@
 //! assert!(registry::subscriptions_of(LabNode::PoseGenerator).contains(&"POSE_MODEL".to_string()));
 //! ```
 
+use crate::runtime::receive::InboxPolicy;
 use crate::runtime::{config_channel, heartbeat_channel, Channel};
 use lcmtypes::cdsp;
 use lcmtypes::LcmMessage;
@@ -313,6 +314,28 @@ registry! {
         Rate::AtStart, Reliable, Session, recorded: false;
 }
 
+/// A command older than this when the driver's turn comes is dropped (half the driver's 0.2 s
+/// command timeout: by then a newer one is due, or the arm holds anyway).
+pub const COMMAND_MAX_AGE_US: i64 = 100_000;
+/// Messages of one reliable channel waiting in a live node's inbox, at most …
+pub const QUEUE_MAX: usize = 256;
+/// … and bytes (a demonstration of 12,000 samples is about 1.6 MB).
+pub const QUEUE_MAX_BYTES: usize = 64 << 20;
+
+/// How a live node queues channel `name` ([`crate::runtime::receive`]): a stream latest-wins,
+/// the streams the driver obeys (commands) also dropped when older than
+/// [`COMMAND_MAX_AGE_US`]; a reliable channel (and any channel not in the registry) a FIFO of
+/// [`QUEUE_MAX`] messages and [`QUEUE_MAX_BYTES`].
+pub fn inbox_policy(name: &str) -> InboxPolicy {
+    match find(name) {
+        Some(c) if c.delivery == Delivery::Stream => {
+            let command = c.subscribers.contains(&N(BaxterDriver));
+            InboxPolicy::Latest { max_age_us: command.then_some(COMMAND_MAX_AGE_US) }
+        }
+        _ => InboxPolicy::Queue { max: QUEUE_MAX, max_bytes: QUEUE_MAX_BYTES },
+    }
+}
+
 /// The registry row of channel `name`.
 pub fn find(name: &str) -> Option<&'static ChannelInfo> {
     CHANNELS.iter().find(|c| c.name == name)
@@ -412,6 +435,19 @@ mod tests {
         for c in CHANNELS {
             crate::lcm::check_channel(c.name).unwrap();
             assert!(!c.publishers.is_empty(), "{}: no publisher", c.name);
+        }
+    }
+
+    #[test]
+    fn streams_are_latest_wins_and_the_drivers_commands_age() {
+        let cmd = InboxPolicy::Latest { max_age_us: Some(COMMAND_MAX_AGE_US) };
+        for c in ["POSE_COMMAND", "JOINT_COMMAND", "TEACH_GUIDE"] {
+            assert_eq!(inbox_policy(c), cmd, "{c}");
+        }
+        assert_eq!(inbox_policy("JOINT_STATE"), InboxPolicy::Latest { max_age_us: None });
+        let q = InboxPolicy::Queue { max: QUEUE_MAX, max_bytes: QUEUE_MAX_BYTES };
+        for c in ["TRAIN_REQUEST", "DEMONSTRATION", "PERTURB", "SESSION_END", "NOT_IN_THE_REGISTRY"] {
+            assert_eq!(inbox_policy(c), q, "{c}");
         }
     }
 

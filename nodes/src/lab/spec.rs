@@ -469,9 +469,12 @@ impl SessionSpec {
         })
     }
 
-    /// The driver's settings.
+    /// The driver's settings; its test channels on in lockstep sessions and in sessions that
+    /// push the arm (or when its table says so).
     pub fn driver_config(&self) -> DriverConfig {
-        self.nodes.baxter_driver.settings.clone()
+        let mut c = self.nodes.baxter_driver.settings.clone();
+        c.test_channels |= self.mode == RunMode::Lockstep || self.nodes.demonstrator.settings.push.is_some();
+        c
     }
 
     /// The demo logger's settings, its dataset under `out`.

@@ -266,8 +266,35 @@ impl Lcm {
         self.subscribe_pattern(&escape_channel(channel), handler)
     }
 
+    /// As [`Lcm::subscribe`], with LCM's queue for this subscription bounded to `capacity`
+    /// messages (beyond it LCM drops) instead of 2^20.
+    pub fn subscribe_with_queue<F>(
+        &self,
+        channel: &str,
+        capacity: i32,
+        handler: F,
+    ) -> Result<SubscriptionId, LcmError>
+    where
+        F: FnMut(&ReceivedMessage) + Send + 'static,
+    {
+        check_channel(channel)?;
+        self.subscribe_capacity(&escape_channel(channel), capacity.max(1), handler)
+    }
+
     /// Subscribes to every channel matching a regular expression (LCM anchors it: `POSE.*`).
     pub fn subscribe_pattern<F>(&self, pattern: &str, handler: F) -> Result<SubscriptionId, LcmError>
+    where
+        F: FnMut(&ReceivedMessage) + Send + 'static,
+    {
+        self.subscribe_capacity(pattern, 1 << 20, handler)
+    }
+
+    fn subscribe_capacity<F>(
+        &self,
+        pattern: &str,
+        capacity: i32,
+        handler: F,
+    ) -> Result<SubscriptionId, LcmError>
     where
         F: FnMut(&ReceivedMessage) + Send + 'static,
     {
@@ -284,9 +311,10 @@ impl Lcm {
         };
         if !raw.is_null() {
             // LCM drops messages beyond 30 queued per subscription by default; our receive
-            // thread only forwards, but a descheduled thread on a busy host must not lose any.
+            // thread only forwards, but a descheduled thread on a busy host must not lose any
+            // (2^20, the lockstep path); the live path bounds it (`subscribe_with_queue`).
             // SAFETY: raw is a live subscription of this instance.
-            unsafe { ffi::lcm_subscription_set_queue_capacity(raw, 1 << 20) };
+            unsafe { ffi::lcm_subscription_set_queue_capacity(raw, capacity) };
         }
         if raw.is_null() {
             // SAFETY: LCM did not keep the pointer.

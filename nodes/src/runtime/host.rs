@@ -30,6 +30,50 @@ pub struct NodeHost<N: Node> {
     stats: NodeStats,
     last_error: Option<String>,
     heartbeat_seq: i64,
+    /// Refused + dropped at the previous heartbeat (the rate is over one heartbeat period).
+    bad_at_last_heartbeat: u64,
+    warnings: WarnLimiter,
+}
+
+/// At most [`WARN_BURST`] warning lines per [`WARN_PERIOD_US`] of node clock; the rest are
+/// counted and summed up in one line when the next period starts (a flood must not fill a disk).
+#[derive(Default)]
+struct WarnLimiter {
+    window: i64,
+    logged: u32,
+    suppressed: u64,
+}
+
+/// Warning lines a node logs per period at most.
+pub const WARN_BURST: u32 = 5;
+/// The period of [`WARN_BURST`] (µs of node clock).
+pub const WARN_PERIOD_US: i64 = 1_000_000;
+/// Refused plus dropped messages per second (over a heartbeat period) above which a node's
+/// heartbeat says DEGRADED.
+pub const DEGRADED_PER_S: f64 = 20.0;
+
+impl WarnLimiter {
+    /// Whether to log a line at `now`; first logs the summary of a finished period.
+    fn allow(&mut self, node: &str, now: i64) -> bool {
+        let w = now.div_euclid(WARN_PERIOD_US);
+        if w != self.window {
+            if self.suppressed > 0 {
+                tracing::warn!(
+                    node,
+                    "{} more warnings not logged in the previous second(s)",
+                    self.suppressed
+                );
+            }
+            *self = WarnLimiter { window: w, logged: 0, suppressed: 0 };
+        }
+        if self.logged < WARN_BURST {
+            self.logged += 1;
+            true
+        } else {
+            self.suppressed += 1;
+            false
+        }
+    }
 }
 
 impl<N: Node> NodeHost<N> {
@@ -54,6 +98,8 @@ impl<N: Node> NodeHost<N> {
             stats: NodeStats::default(),
             last_error: None,
             heartbeat_seq: 0,
+            bad_at_last_heartbeat: 0,
+            warnings: WarnLimiter::default(),
         }
     }
 
@@ -114,17 +160,50 @@ impl<N: Node> NodeHost<N> {
         } else {
             self.stats.errors += 1;
         }
-        tracing::warn!(node = self.node.name(), "{what}: {e}");
+        if self.warnings.allow(self.node.name(), self.now) {
+            tracing::warn!(node = self.node.name(), "{what}: {e}");
+        }
         self.last_error = Some(e.to_string());
+    }
+
+    /// Counts messages the executor did not deliver (the live inbox: stale commands, full
+    /// queues, superseded stream messages); they show in the heartbeat.
+    pub fn count_drops(&mut self, stale: u64, overflow: u64, superseded: u64) {
+        self.stats.stale += stale;
+        self.stats.overflow += overflow;
+        self.stats.superseded += superseded;
+    }
+
+    fn refused_and_dropped(&self) -> u64 {
+        let s = self.stats;
+        s.errors + s.undecodable + s.panics + s.stale + s.overflow + s.superseded
     }
 
     fn heartbeat(&mut self, now: i64, out: &mut Vec<Outgoing>) {
         let s = self.stats;
-        let state = if s.panics > 0 { cdsp::Heartbeat::DEGRADED } else { cdsp::Heartbeat::RUNNING };
+        let bad = self.refused_and_dropped();
+        let recent = bad - self.bad_at_last_heartbeat;
+        self.bad_at_last_heartbeat = bad;
+        let rate = recent as f64 / (self.heartbeat_us.max(1) as f64 * 1e-6);
+        let degraded = s.panics > 0 || rate > DEGRADED_PER_S;
+        let state = if degraded { cdsp::Heartbeat::DEGRADED } else { cdsp::Heartbeat::RUNNING };
         let mut status = self.node.status();
         if s.undecodable > 0 {
             let sep = if status.is_empty() { "" } else { "; " };
             status = format!("{status}{sep}{} undecodable", s.undecodable);
+        }
+        if s.stale + s.overflow + s.superseded > 0 {
+            let sep = if status.is_empty() { "" } else { "; " };
+            status = format!(
+                "{status}{sep}dropped {} stale, {} overflow, {} superseded",
+                s.stale, s.overflow, s.superseded
+            );
+        }
+        if degraded && s.panics == 0 {
+            status = format!(
+                "DEGRADED: {recent} refused or dropped in the last {:.1} s; {status}",
+                self.heartbeat_us as f64 * 1e-6
+            );
         }
         if let Some(e) = &self.last_error {
             status = if status.is_empty() {

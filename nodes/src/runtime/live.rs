@@ -1,7 +1,10 @@
 //! Live executor: a node on a real LCM, against the wall clock.
 //!
-//! A receive thread handles LCM and forwards messages over a crossbeam channel; the calling
-//! thread runs the node. A message is delivered with clock = max(LCM's receive time, the node's
+//! A receive thread handles LCM and moves messages into a bounded inbox ([`super::receive`]):
+//! each channel queued by its policy (`LiveOptions::policy`; the lab's from its registry), streams
+//! latest-wins, requests in bounded FIFOs, and a command older than its age limit when its turn
+//! comes is dropped. The calling thread runs the node; every drop is counted in the node's
+//! stats and heartbeat. A message is delivered with clock = max(LCM's receive time, the node's
 //! clock), timers at their deadlines. The executor can record exactly what it fed the node (each
 //! input with the clock value the node saw) and what the node published, as two LCM logs: replaying
 //! the input log with [`super::replay`] reproduces the output log byte for byte.
@@ -14,18 +17,17 @@
 //! # }
 //! ```
 
-use super::receive::spawn_receiver;
+use super::receive::{spawn_receiver, InboxPolicy, PolicyFn};
 use super::{Node, NodeHost, NodeStats, Outgoing};
 use crate::lcm::eventlog::{EventLog, LogEvent};
 use crate::lcm::{Lcm, LcmError};
-use crossbeam_channel::RecvTimeoutError;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 /// Options of [`run_live`].
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct LiveOptions {
     /// LCM provider URL ("" = LCM's default / `LCM_DEFAULT_URL`).
     pub url: String,
@@ -37,6 +39,21 @@ pub struct LiveOptions {
     pub record_inputs: Option<PathBuf>,
     /// Write every output, stamped with the node's clock, to this LCM log.
     pub record_outputs: Option<PathBuf>,
+    /// How each channel is queued ([`super::receive::default_policy`]: bounded FIFOs).
+    pub policy: PolicyFn,
+}
+
+impl Default for LiveOptions {
+    fn default() -> Self {
+        Self {
+            url: String::new(),
+            seed: 0,
+            run_for: None,
+            record_inputs: None,
+            record_outputs: None,
+            policy: super::receive::default_policy,
+        }
+    }
 }
 
 /// Wall-clock time in µs since the Unix epoch.
@@ -87,7 +104,7 @@ pub fn run_live_host<N: Node>(
     let mut outputs = opts.record_outputs.as_ref().map(EventLog::create).transpose()?;
     let channels = host.node().subscriptions();
     let recv_stop = Arc::new(AtomicBool::new(false));
-    let (rx, recv) = spawn_receiver(lcm.clone(), &channels, recv_stop.clone())?;
+    let (inbox, recv) = spawn_receiver(lcm.clone(), &channels, opts.policy, recv_stop.clone())?;
     let t_end = opts.run_for.map(|d| Instant::now() + d);
 
     let emit = |out: Vec<Outgoing>, log: &mut Option<EventLog>| -> Result<(), LcmError> {
@@ -113,8 +130,19 @@ pub fn run_live_host<N: Node>(
             }
             let now = wall_utime();
             let wait_us = host.next_deadline().map_or(50_000, |d| (d - now).clamp(0, 50_000));
-            match rx.recv_timeout(Duration::from_micros(wait_us as u64)) {
-                Ok(m) => {
+            let got = inbox.pop_timeout(Duration::from_micros(wait_us as u64));
+            let d = inbox.take_drops();
+            host.count_drops(0, d.overflow, d.superseded);
+            match got {
+                Some(m) => {
+                    if let InboxPolicy::Latest { max_age_us: Some(age) } = inbox.policy(&m.channel) {
+                        if wall_utime() - m.recv_utime > age {
+                            host.count_drops(1, 0, 0);
+                            continue;
+                        }
+                    }
+                    // Timers due by now first: a burst of messages never holds back the state.
+                    emit(host.advance_to(wall_utime()), &mut outputs)?;
                     let t = m.recv_utime.max(host.now());
                     if let Some(l) = inputs.as_mut() {
                         l.write(&LogEvent {
@@ -127,11 +155,10 @@ pub fn run_live_host<N: Node>(
                     let out = host.deliver(t, &m.channel, &m.data);
                     emit(out, &mut outputs)?;
                 }
-                Err(RecvTimeoutError::Timeout) => {
+                None => {
                     let out = host.advance_to(wall_utime());
                     emit(out, &mut outputs)?;
                 }
-                Err(RecvTimeoutError::Disconnected) => return Ok(()),
             }
         }
     })();

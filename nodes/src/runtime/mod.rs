@@ -46,7 +46,7 @@ mod host;
 pub mod live;
 pub mod lockstep;
 pub mod persist;
-mod receive;
+pub mod receive;
 pub mod replay;
 
 pub use channel::{Channel, Input, Raw, Typed};
@@ -174,6 +174,13 @@ pub struct NodeStats {
     pub undecodable: u64,
     /// Handler panics caught.
     pub panics: u64,
+    /// Live: commands older than their channel's age limit when their turn came (not handed
+    /// to the node).
+    pub stale: u64,
+    /// Live: messages of a full queue channel, refused by the inbox.
+    pub overflow: u64,
+    /// Live: stream messages replaced by a newer one before the node saw them.
+    pub superseded: u64,
 }
 
 /// The timer id the host reserves for heartbeats.

@@ -1,25 +1,189 @@
-//! Receiving from LCM into a crossbeam channel: on a thread of its own ([`spawn_receiver`], the
-//! live executor) or dispatched on the caller's thread ([`subscribe_into`] + [`next_message`],
-//! the lockstep executors).
+//! Receiving from LCM: on a thread of its own into a bounded [`Inbox`] ([`spawn_receiver`], the
+//! live executor), or dispatched on the caller's thread into an unbounded channel
+//! ([`subscribe_into`] + [`next_message`], the lockstep executors, whose protocol bounds what a
+//! tick can carry and must never drop).
+//!
+//! The live inbox queues each channel by its [`InboxPolicy`]: a stream keeps only its newest
+//! message (latest-wins: an older one is superseded, counted), a queue keeps at most a number of
+//! messages and bytes (one more is dropped, counted; what is queued is never lost). The receive
+//! thread only moves messages into the inbox, so LCM's own queue stays short whatever arrives.
+//!
+//! ```
+//! use nodes::runtime::receive::{Inbox, InboxPolicy};
+//! use nodes::lcm::ReceivedMessage;
+//! let inbox = Inbox::new(|ch| if ch == "STATE" {
+//!     InboxPolicy::Latest { max_age_us: None }
+//! } else {
+//!     InboxPolicy::Queue { max: 2, max_bytes: 1 << 20 }
+//! });
+//! let m = |ch: &str, b: u8| ReceivedMessage { channel: ch.into(), data: vec![b], recv_utime: 0 };
+//! for b in 0..5 { inbox.push(m("STATE", b)); inbox.push(m("REQ", b)); }
+//! let got: Vec<(String, u8)> = std::iter::from_fn(|| inbox.try_pop()).map(|m| (m.channel, m.data[0])).collect();
+//! assert_eq!(got, [("STATE".into(), 4), ("REQ".into(), 0), ("REQ".into(), 1)]);
+//! let d = inbox.take_drops();
+//! assert_eq!((d.superseded, d.overflow), (4, 3));
+//! ```
 
 use crate::lcm::{Lcm, LcmError, ReceivedMessage};
 use crate::runtime::Outgoing;
 use crossbeam_channel::Receiver;
+use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 /// A receive thread (see [`spawn_receiver`]): its result is LCM's last handling error.
 pub type ReceiveThread = std::thread::JoinHandle<Result<(), LcmError>>;
 
-/// Subscribes `channels` on `lcm` and forwards every message into a crossbeam channel, from a
-/// receive thread that handles LCM until `stop` is set. Returns the receiver and the thread.
+/// How the live inbox queues one channel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InboxPolicy {
+    /// Only the newest message waits (a stream: state, commands, heartbeats). A command older
+    /// than `max_age_us` when its turn comes is dropped as stale.
+    Latest { max_age_us: Option<i64> },
+    /// A FIFO of at most `max` messages and `max_bytes` bytes (requests, demonstrations,
+    /// models): a message beyond either is dropped; the queued ones are kept.
+    Queue { max: usize, max_bytes: usize },
+}
+
+/// The policy of each channel (the lab's comes from its registry).
+pub type PolicyFn = fn(&str) -> InboxPolicy;
+
+/// Every channel a bounded FIFO of 1024 messages and 64 MiB (the runtime's default).
+pub fn default_policy(_channel: &str) -> InboxPolicy {
+    InboxPolicy::Queue { max: 1024, max_bytes: 64 << 20 }
+}
+
+/// Messages the inbox did not deliver, since the last [`Inbox::take_drops`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Drops {
+    /// Stream messages replaced by a newer one before their turn.
+    pub superseded: u64,
+    /// Queue messages refused because their channel's queue was full.
+    pub overflow: u64,
+}
+
+enum Slot {
+    /// The newest message of a latest-wins channel (kept in `latest`).
+    Latest(String),
+    Message(ReceivedMessage),
+}
+
+#[derive(Default)]
+struct State {
+    order: VecDeque<Slot>,
+    latest: HashMap<String, ReceivedMessage>,
+    /// Messages and bytes queued per queue channel.
+    queued: HashMap<String, (usize, usize)>,
+    drops: Drops,
+}
+
+/// The live executor's bounded inbox: see the module docs.
+pub struct Inbox {
+    policy: PolicyFn,
+    state: Mutex<State>,
+    ready: Condvar,
+}
+
+impl Inbox {
+    /// An empty inbox queueing by `policy`.
+    pub fn new(policy: PolicyFn) -> Self {
+        Self { policy, state: Mutex::new(State::default()), ready: Condvar::new() }
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, State> {
+        self.state.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// The policy of `channel`.
+    pub fn policy(&self, channel: &str) -> InboxPolicy {
+        (self.policy)(channel)
+    }
+
+    /// Queues one message by its channel's policy.
+    pub fn push(&self, m: ReceivedMessage) {
+        let mut s = self.lock();
+        match (self.policy)(&m.channel) {
+            InboxPolicy::Latest { .. } => {
+                let ch = m.channel.clone();
+                if s.latest.insert(ch.clone(), m).is_some() {
+                    s.drops.superseded += 1;
+                } else {
+                    s.order.push_back(Slot::Latest(ch));
+                }
+            }
+            InboxPolicy::Queue { max, max_bytes } => {
+                let (n, bytes) = s.queued.get(&m.channel).copied().unwrap_or_default();
+                if n >= max || bytes + m.data.len() > max_bytes {
+                    s.drops.overflow += 1;
+                    return;
+                }
+                s.queued.insert(m.channel.clone(), (n + 1, bytes + m.data.len()));
+                s.order.push_back(Slot::Message(m));
+            }
+        }
+        drop(s);
+        self.ready.notify_one();
+    }
+
+    fn pop_locked(s: &mut State) -> Option<ReceivedMessage> {
+        match s.order.pop_front()? {
+            Slot::Latest(ch) => s.latest.remove(&ch),
+            Slot::Message(m) => {
+                if let Some(q) = s.queued.get_mut(&m.channel) {
+                    q.0 -= 1;
+                    q.1 -= m.data.len();
+                }
+                Some(m)
+            }
+        }
+    }
+
+    /// The oldest waiting message, if any.
+    pub fn try_pop(&self) -> Option<ReceivedMessage> {
+        Self::pop_locked(&mut self.lock())
+    }
+
+    /// The oldest waiting message, waiting up to `timeout` for one.
+    pub fn pop_timeout(&self, timeout: Duration) -> Option<ReceivedMessage> {
+        let deadline = Instant::now() + timeout;
+        let mut s = self.lock();
+        loop {
+            if let Some(m) = Self::pop_locked(&mut s) {
+                return Some(m);
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return None;
+            }
+            s = self.ready.wait_timeout(s, deadline - now).unwrap_or_else(|e| e.into_inner()).0;
+        }
+    }
+
+    /// The drops since the last call.
+    pub fn take_drops(&self) -> Drops {
+        std::mem::take(&mut self.lock().drops)
+    }
+}
+
+/// LCM's own per-subscription queue on the live path: the receive thread empties it into the
+/// inbox as fast as datagrams come, so this only bounds LCM's memory if that thread stalls.
+const LIVE_LCM_QUEUE: i32 = 4096;
+
+/// Subscribes `channels` on `lcm` and moves every message into a bounded [`Inbox`] queueing by
+/// `policy`, from a receive thread that handles LCM until `stop` is set. Returns the inbox and
+/// the thread.
 pub fn spawn_receiver(
     lcm: Arc<Lcm>,
     channels: &[String],
+    policy: PolicyFn,
     stop: Arc<AtomicBool>,
-) -> Result<(Receiver<ReceivedMessage>, ReceiveThread), LcmError> {
-    let rx = subscribe_into(&lcm, channels)?;
+) -> Result<(Arc<Inbox>, ReceiveThread), LcmError> {
+    let inbox = Arc::new(Inbox::new(policy));
+    for ch in channels {
+        let inbox = inbox.clone();
+        lcm.subscribe_with_queue(ch, LIVE_LCM_QUEUE, move |m| inbox.push(m.clone()))?;
+    }
     let handle = std::thread::Builder::new()
         .name("lcm-recv".into())
         .spawn(move || {
@@ -29,7 +193,7 @@ pub fn spawn_receiver(
             Ok(())
         })
         .expect("spawn receive thread");
-    Ok((rx, handle))
+    Ok((inbox, handle))
 }
 
 /// Subscribes `channels` on `lcm`, forwarding every message into the returned receiver; the
