@@ -70,3 +70,92 @@ pub fn queue_shim() -> std::path::PathBuf {
     let dir = exe.parent().expect("the test binary has a parent directory");
     nodes::lcm::logger::find_queue_shim(dir).unwrap_or_else(|e| panic!("{e}"))
 }
+
+/// The release binary `name` of this workspace (a node binary of `nodes`, or `cdsp`), beside the
+/// target directory this test binary was built in; panics with how to build it if missing.
+pub fn workspace_bin(name: &str) -> std::path::PathBuf {
+    let exe = std::env::current_exe().expect("locating the test binary");
+    let deps = exe.parent().expect("the test binary has a parent directory");
+    let bin = deps.parent().expect("deps has a parent").join(name);
+    assert!(
+        bin.exists(),
+        "{} is missing: build it first (cargo build --release -p nodes -p cdsp --bins; tools/test does)",
+        bin.display()
+    );
+    bin
+}
+
+/// Resident set size of process `pid` (kB), from /proc.
+pub fn rss_kb(pid: u32) -> u64 {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+    s.lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .unwrap_or(0)
+}
+
+/// One message heard by a [`Listener`]: channel, payload and LCM's receive time (µs, wall).
+#[derive(Debug, Clone)]
+pub struct Heard {
+    pub channel: String,
+    pub data: Vec<u8>,
+    pub recv_utime: i64,
+}
+
+/// Listens on `channels` of `url` on a thread of its own and keeps everything it hears.
+pub struct Listener {
+    heard: std::sync::Arc<std::sync::Mutex<Vec<Heard>>>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Listener {
+    pub fn new(url: &str, channels: &[&str]) -> Self {
+        use std::sync::{atomic::AtomicBool, Arc, Mutex};
+        let lcm = nodes::lcm::Lcm::new(url).expect("LCM for the listener");
+        let heard = Arc::new(Mutex::new(Vec::new()));
+        for ch in channels {
+            let h = heard.clone();
+            lcm.subscribe(ch, move |m| {
+                h.lock().unwrap().push(Heard {
+                    channel: m.channel.clone(),
+                    data: m.data.clone(),
+                    recv_utime: m.recv_utime,
+                })
+            })
+            .expect("subscribe");
+        }
+        let stop = Arc::new(AtomicBool::new(false));
+        let s = stop.clone();
+        let thread = std::thread::spawn(move || {
+            while !s.load(std::sync::atomic::Ordering::Relaxed) {
+                let _ = lcm.handle_timeout(Duration::from_millis(20));
+            }
+        });
+        Self { heard, stop, thread: Some(thread) }
+    }
+
+    /// Everything heard on `channel` so far.
+    pub fn on(&self, channel: &str) -> Vec<Heard> {
+        self.heard.lock().unwrap().iter().filter(|h| h.channel == channel).cloned().collect()
+    }
+
+    /// Forgets what was heard.
+    pub fn clear(&self) {
+        self.heard.lock().unwrap().clear();
+    }
+}
+
+impl Drop for Listener {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Wall-clock time in µs since the Unix epoch.
+pub fn wall_utime() -> i64 {
+    nodes::runtime::live::wall_utime()
+}

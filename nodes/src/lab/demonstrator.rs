@@ -557,13 +557,18 @@ impl Node for Demonstrator {
     fn on_message(&mut self, _ctx: &mut Context<'_>, input: DemonstratorInput) -> Result<(), NodeError> {
         match input {
             DemonstratorInput::JointState(m) => {
-                if let Ok(q) = <JointVector>::try_from(m.position.as_slice()) {
-                    self.q = Some(q);
+                let q = <JointVector>::try_from(m.position.as_slice()).map_err(|_| {
+                    NodeError::rejected("joint state", format!("{} joint angles, not 7", m.position.len()))
+                })?;
+                if let Some(x) = q.iter().find(|x| !x.is_finite()) {
+                    // The last good angles stay: a NaN must never reach a trial's start or IK.
+                    return Err(NodeError::rejected("joint state", format!("joint angle {x} is not finite")));
                 }
+                self.q = Some(q);
                 self.clamped |= m.clamped;
             }
             DemonstratorInput::EndpointState(m) => {
-                self.pose = Pose::from_slices(&m.position, &m.orientation).ok();
+                self.pose = Some(Pose::from_slices(&m.position, &m.orientation)?);
             }
             DemonstratorInput::TrainStatus(s) => self.train_status = Some(s),
             DemonstratorInput::PlanStatus(s) => {

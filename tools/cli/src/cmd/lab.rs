@@ -279,6 +279,12 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
         }
         for p in procs.iter_mut() {
             if let Some(s) = p.child.try_wait()? {
+                // A live driver refuses SESSION_END (anyone on the group could send it): when
+                // the demonstrator is done, the supervisor stops the driver itself.
+                if realtime && s.success() && p.name == LabNode::Demonstrator.name() {
+                    // SAFETY: kill(2) on our own child; SIGTERM stops a node cleanly.
+                    unsafe { libc::kill(driver.child.id() as i32, libc::SIGTERM) };
+                }
                 if !s.success() {
                     bar.finish_and_clear();
                     bail!(

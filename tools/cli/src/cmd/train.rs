@@ -68,6 +68,9 @@ pub fn run_train(a: TrainArgs) -> anyhow::Result<()> {
 }
 
 pub fn run_rollout(a: RolloutArgs) -> anyhow::Result<()> {
+    // The arguments first: a bad step is refused before any file is read.
+    anyhow::ensure!(a.dt.is_finite() && a.dt > 0.0, "--dt {}: must be a finite number of seconds > 0", a.dt);
+    anyhow::ensure!(a.tol.is_finite() && a.tol >= 0.0, "--tol {}: must be a finite distance >= 0", a.tol);
     let (model, _) = position::load(&a.model)?;
     anyhow::ensure!(
         a.start.len() == model.dim(),
@@ -76,7 +79,6 @@ pub fn run_rollout(a: RolloutArgs) -> anyhow::Result<()> {
         model.dim()
     );
     anyhow::ensure!(a.start.iter().all(|v| v.is_finite()), "--start must be finite");
-    anyhow::ensure!(a.dt > 0.0, "--dt must be > 0");
     let f = |x: &[f64], o: &mut [f64]| model.velocity_into(x, o);
     let r = learner::metrics::rollout(&f, &a.start, &model.goal, a.dt, a.max_steps, a.tol);
     let cols: Vec<&str> = ["x", "y", "z"].iter().take(model.dim()).copied().collect();
