@@ -335,6 +335,13 @@ impl SessionSpec {
                 ));
             }
         }
+        self.nodes
+            .trainer
+            .settings
+            .check()
+            .map_err(|e| key_error(origin, "nodes.trainer.settings", e.to_string()))?;
+        crate::names::check_name("arm", &self.nodes.pose_generator.settings.arm)
+            .map_err(|e| key_error(origin, "nodes.pose_generator.settings.arm", e.to_string()))?;
         if self.demos < 2 {
             return Err(key_error(
                 origin,
@@ -467,9 +474,12 @@ impl SessionSpec {
         })
     }
 
-    /// The driver's settings.
+    /// The driver's settings; its test channels on in lockstep sessions and in sessions that
+    /// push the arm (or when its table says so).
     pub fn driver_config(&self) -> DriverConfig {
-        self.nodes.baxter_driver.settings.clone()
+        let mut c = self.nodes.baxter_driver.settings.clone();
+        c.test_channels |= self.mode == RunMode::Lockstep || self.nodes.demonstrator.settings.push.is_some();
+        c
     }
 
     /// The demo logger's settings, its dataset under `out`.
@@ -485,6 +495,7 @@ impl SessionSpec {
             models: s.models.as_deref().map(|p| self.path(p)),
             dataset: s.dataset.as_deref().map(|p| self.path(p)),
             tasks: s.tasks.clone(),
+            demo_store: s.demo_store.as_deref().map(|p| self.path(p)),
         }
     }
 
@@ -574,6 +585,12 @@ mod tests {
         );
         assert!(err("demos = 1\n").contains("key `demos`: 1 demonstrations"));
         assert!(err("trials = 0\n").contains("key `trials`"));
+        let e = err("[nodes.trainer.settings]\ntasks = [\"../up\"]\ndataset = \"d\"\n");
+        assert!(e.contains("key `nodes.trainer.settings`: task \"../up\""), "{e}");
+        let e = err("[nodes.trainer.settings]\ndataset = \"d\"\n");
+        assert!(e.contains("no tasks to load"), "{e}");
+        let e = err("[nodes.pose_generator.settings]\narm = \"le/ft\"\n");
+        assert!(e.contains("key `nodes.pose_generator.settings.arm`: arm \"le/ft\""), "{e}");
         assert!(err("[nodes.trainer]\nheartbeat_ms = 0\n").contains("key `nodes.trainer.heartbeat_ms`"));
         assert!(
             err("[nodes.trainer]\nhost = \"lab-pc-2\"\n").contains("key `nodes.trainer.host`: \"lab-pc-2\"")

@@ -46,7 +46,7 @@ mod host;
 pub mod live;
 pub mod lockstep;
 pub mod persist;
-mod receive;
+pub mod receive;
 pub mod replay;
 
 pub use channel::{Channel, Input, Raw, Typed};
@@ -111,6 +111,12 @@ impl Context<'_> {
     pub fn persist(&mut self, path: impl Into<PathBuf>, bytes: Vec<u8>) -> Result<(), NodeError> {
         self.persistence.apply(PersistRequest { utime: self.now, path: path.into(), bytes })
     }
+    /// Reads back a file the node persisted earlier (or one that was on disk before it started):
+    /// from disk in live and lockstep runs; in a replay, what the node asked to persist, else the
+    /// disk. A missing or unreadable file is a [`NodeError::Load`].
+    pub fn load(&mut self, path: &std::path::Path) -> Result<Vec<u8>, NodeError> {
+        self.persistence.load(path)
+    }
     /// Asks the executor to stop after this event (e.g. a one-shot tool node).
     pub fn request_stop(&mut self) {
         *self.stop = true;
@@ -168,6 +174,13 @@ pub struct NodeStats {
     pub undecodable: u64,
     /// Handler panics caught.
     pub panics: u64,
+    /// Live: commands older than their channel's age limit when their turn came (not handed
+    /// to the node).
+    pub stale: u64,
+    /// Live: messages of a full queue channel, refused by the inbox.
+    pub overflow: u64,
+    /// Live: stream messages replaced by a newer one before the node saw them.
+    pub superseded: u64,
 }
 
 /// The timer id the host reserves for heartbeats.

@@ -181,7 +181,8 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
     let results = session.report.clone().context("the demonstrator writes no results")?;
     let demos_dir = spec.demo_logger_config().dataset;
     let models_dir = spec.trainer_config().models;
-    for d in [demos_dir.clone(), models_dir.clone(), Some(out.join("plots"))].into_iter().flatten() {
+    let store = spec.trainer_config().demo_store;
+    for d in [demos_dir.clone(), models_dir.clone(), store, Some(out.join("plots"))].into_iter().flatten() {
         let _ = std::fs::remove_dir_all(d);
     }
     let status_file = spec.status_file();
@@ -278,6 +279,12 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
         }
         for p in procs.iter_mut() {
             if let Some(s) = p.child.try_wait()? {
+                // A live driver refuses SESSION_END (anyone on the group could send it): when
+                // the demonstrator is done, the supervisor stops the driver itself.
+                if realtime && s.success() && p.name == LabNode::Demonstrator.name() {
+                    // SAFETY: kill(2) on our own child; SIGTERM stops a node cleanly.
+                    unsafe { libc::kill(driver.child.id() as i32, libc::SIGTERM) };
+                }
                 if !s.success() {
                     bar.finish_and_clear();
                     bail!(
