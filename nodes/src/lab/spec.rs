@@ -3,7 +3,8 @@
 //! It says everything `cdsp lab` needs to start a session and every node needs to build itself:
 //! the LCM URL, the session seed (every node's seed is derived from it by [`derive_seed`], the
 //! one place that does), the tasks, demonstrations and trials, and for every node where it runs
-//! (`host`), its heartbeat period and its settings. A node's `settings` table is the node's own
+//! (`host`: a machine name; `localhost` means wherever the command starting it runs), its
+//! heartbeat period and its settings. A node's `settings` table is the node's own
 //! configuration type ([`DriverConfig`], [`GeneratorConfig`], …), which the node also publishes
 //! at start on its `CONFIG_<NODE>` channel; relative paths in it are relative to `out`.
 //!
@@ -108,8 +109,11 @@ pub struct NodeSpec<S> {
     pub settings: S,
 }
 
+/// The host name that means "the machine the command runs on".
+pub const LOCALHOST: &str = "localhost";
+
 fn local() -> String {
-    "localhost".into()
+    LOCALHOST.into()
 }
 fn heartbeat_ms() -> i64 {
     1000
@@ -316,7 +320,8 @@ impl SessionSpec {
         s
     }
 
-    /// Checks what the types alone cannot: known tasks, counts and periods in range, local hosts.
+    /// Checks what the types alone cannot: known tasks, counts and periods in range, host names,
+    /// a TTL that reaches every host.
     pub fn check(&self, origin: &str) -> Result<(), SpecError> {
         if self.tasks.is_empty() {
             return Err(key_error(origin, "tasks", format!("no task; tasks are: {}", tasks::names())));
@@ -352,15 +357,26 @@ impl SessionSpec {
                     format!("{heartbeat}; give a period of at least 1 ms"),
                 ));
             }
-            if host != "localhost" {
+            if host.is_empty()
+                || !host.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
+            {
                 return Err(key_error(
                     origin,
                     format!("nodes.{}.host", n.name()),
-                    format!(
-                        "{host:?}: only \"localhost\" is supported so far (every node runs beside cdsp lab)"
-                    ),
+                    format!("{host:?}: a host name is letters, digits, '-', '_' and '.'"),
                 ));
             }
+        }
+        let hosts = self.hosts();
+        if hosts.len() > 1 && self.lcm.ttl == 0 {
+            return Err(key_error(
+                origin,
+                "lcm.ttl",
+                format!(
+                    "0 keeps LCM's traffic on one machine, but the nodes run on {}: set ttl = 1",
+                    hosts.join(", ")
+                ),
+            ));
         }
         Ok(())
     }
@@ -392,6 +408,50 @@ impl SessionSpec {
     /// The seed of `node`: its table's `seed`, else [`derive_seed`] of the session seed.
     pub fn node_seed(&self, node: LabNode) -> u64 {
         self.seed_override(node).unwrap_or_else(|| derive_seed(self.seed, node))
+    }
+
+    /// The host `node` runs on.
+    pub fn host(&self, node: LabNode) -> &str {
+        self.placement(node).0
+    }
+
+    /// Places `node` on `host`.
+    pub fn set_host(&mut self, node: LabNode, host: &str) {
+        let n = &mut self.nodes;
+        let h = match node {
+            LabNode::BaxterDriver => &mut n.baxter_driver.host,
+            LabNode::DemoLogger => &mut n.demo_logger.host,
+            LabNode::Trainer => &mut n.trainer.host,
+            LabNode::PoseGenerator => &mut n.pose_generator.host,
+            LabNode::Demonstrator => &mut n.demonstrator.host,
+            LabNode::SessionRecorder => &mut n.session_recorder.host,
+        };
+        *h = host.to_owned();
+    }
+
+    /// The distinct hosts the session's nodes ([`SessionSpec::nodes`]) run on, sorted.
+    pub fn hosts(&self) -> Vec<String> {
+        let set: std::collections::BTreeSet<&str> = self.nodes().into_iter().map(|n| self.host(n)).collect();
+        set.into_iter().map(str::to_owned).collect()
+    }
+
+    /// Whether every node runs on `localhost` (the machine `cdsp lab` runs on).
+    pub fn all_local(&self) -> bool {
+        self.nodes().into_iter().all(|n| self.host(n) == LOCALHOST)
+    }
+
+    /// The nodes that run on `host` (those on `localhost` too, which is every machine), in start
+    /// order.
+    pub fn nodes_on(&self, host: &str) -> Vec<LabNode> {
+        self.nodes()
+            .into_iter()
+            .filter(|&n| matches!(self.host(n), h if h == host || h == LOCALHOST))
+            .collect()
+    }
+
+    /// Where `lcm-logger` records the session: beside the driver.
+    pub fn logger_host(&self) -> &str {
+        self.host(LabNode::BaxterDriver)
     }
 
     /// The session's udpm URL (needs `lcm.port`).
@@ -569,14 +629,41 @@ mod tests {
         assert!(err("demos = 1\n").contains("key `demos`: 1 demonstrations"));
         assert!(err("trials = 0\n").contains("key `trials`"));
         assert!(err("[nodes.trainer]\nheartbeat_ms = 0\n").contains("key `nodes.trainer.heartbeat_ms`"));
-        assert!(
-            err("[nodes.trainer]\nhost = \"lab-pc-2\"\n").contains("key `nodes.trainer.host`: \"lab-pc-2\"")
-        );
+        assert!(err("[nodes.trainer]\nhost = \"lab pc\"\n").contains("key `nodes.trainer.host`: \"lab pc\""));
+        let e = err("[nodes.trainer]\nhost = \"lab-pc-2\"\n");
+        assert!(e.contains("key `lcm.ttl`: 0 keeps") && e.contains("lab-pc-2, localhost"), "{e}");
         let e = err("seed = 1\nseed = 2\n");
         assert!(
             e.contains("key `(the file)`: duplicate key `seed`") && e.contains("(line 2, column 1)"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn placement_names_the_nodes_of_each_host() {
+        let text = "record = true\n[lcm]\nttl = 1\n[nodes.trainer]\nhost = \"ws\"\n[nodes.pose_generator]\nhost = \"gen\"\n";
+        let s = SessionSpec::from_toml(text, "p").unwrap();
+        assert_eq!(s.hosts(), ["gen", "localhost", "ws"]);
+        assert!(!s.all_local() && SessionSpec::default().all_local());
+        assert_eq!(
+            s.nodes_on("ws"),
+            [
+                LabNode::DemoLogger,
+                LabNode::Trainer,
+                LabNode::SessionRecorder,
+                LabNode::Demonstrator,
+                LabNode::BaxterDriver
+            ]
+        );
+        assert_eq!(
+            s.nodes_on("gen")[..3],
+            [LabNode::DemoLogger, LabNode::PoseGenerator, LabNode::SessionRecorder]
+        );
+        assert_eq!(s.logger_host(), "localhost");
+        let mut t = s.clone();
+        t.set_host(LabNode::Trainer, "gen");
+        assert_eq!(t.hosts(), ["gen", "localhost"]);
+        assert_eq!(SessionSpec::from_toml(&s.to_toml(), "again").unwrap(), s);
     }
 
     #[test]

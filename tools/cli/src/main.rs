@@ -33,6 +33,8 @@ enum Command {
     Robot(cmd::robot::RobotCommand),
     /// The main job: the paper's Baxter tasks end to end on the emulated arm.
     Lab(cmd::lab::LabArgs),
+    /// Run one node of a session spec on this machine (a multi-host lab's per-host command).
+    Node(cmd::node::NodeArgs),
     /// Watch an LCM udpm session live: channels, rates, lost messages, node health.
     Spy(cmd::spy::SpyArgs),
     /// LCM preflight: multicast route, TTL, receive buffers, self-test, other traffic, clocks.
@@ -62,6 +64,7 @@ fn main() -> anyhow::Result<()> {
         Command::Rollout(a) => cmd::train::run_rollout(a),
         Command::Robot(c) => cmd::robot::run(c),
         Command::Lab(a) => cmd::lab::run(a),
+        Command::Node(a) => cmd::node::run(a),
         Command::Spy(a) => cmd::spy::run(a),
         Command::Netns(c) => cmd::netns_cmd::run(c).or_else(|e| {
             eprintln!("Error: {e:#}");

@@ -9,6 +9,9 @@
 //! `liblcm_queue_shim.so` in the target directory (`cargo test --workspace` builds it, and so
 //! does this package's dev-dependency on `lcm-queue-shim`). Ports: 7851, 7853 (and their ack ports 7852, 7854).
 
+mod common;
+
+use common::channels;
 use lcmtypes::LcmMessage;
 use nodes::lcm::eventlog::EventLog;
 use std::collections::BTreeMap;
@@ -32,43 +35,6 @@ fn lab(args: &[&str], out: &Path, port: u16) -> serde_json::Value {
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     r.as_object_mut().unwrap().remove("wall_seconds");
     r
-}
-
-/// Every channel's payloads in `out/log`, with the run's own directory `out` masked out (the
-/// session recorder's heartbeat says where it writes: `.../a/...` in one run, `.../b/...` in the
-/// other).
-fn channels(out: &Path, log: &str) -> BTreeMap<String, Vec<Vec<u8>>> {
-    let dir = out.display().to_string().into_bytes();
-    let mask = |mut d: Vec<u8>| {
-        let mut i = 0;
-        while i + dir.len() <= d.len() {
-            if d[i..i + dir.len()] == dir[..] {
-                d[i..i + dir.len()].fill(b'#');
-                i += dir.len();
-            } else {
-                i += 1;
-            }
-        }
-        d
-    };
-    let mut m: BTreeMap<String, Vec<Vec<u8>>> = BTreeMap::new();
-    for e in EventLog::open(out.join(log)).unwrap().read_all().unwrap() {
-        // LCM's own traffic (its udpm self-test, the logger probe) is sent at times of each
-        // process's own; the rule `cdsp log diff` uses keeps it out. Everything else counts,
-        // the lockstep start-up included: its warm-up clocks travel on the ack URL.
-        if e.channel == "SIM_CLOCK" {
-            let c = lcmtypes::cdsp::SimClock::decode(&e.data).unwrap();
-            assert_ne!(
-                c.tick,
-                nodes::runtime::lockstep::WARMUP_TICK,
-                "{log}: a warm-up clock on the session URL"
-            );
-        }
-        if !(e.channel.starts_with("LCM_") || e.channel.starts_with("#!")) {
-            m.entry(e.channel).or_default().push(mask(e.data));
-        }
-    }
-    m
 }
 
 #[test]

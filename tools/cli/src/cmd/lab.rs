@@ -23,6 +23,7 @@
 //! `cdsp lab` writes the spec it ran, with its port, to `DIR/session.toml` and starts every node
 //! binary with `--spec DIR/session.toml`, so the nodes take their settings and seeds from it.
 
+use super::lab_hosts::Placement;
 use anyhow::{bail, Context as _};
 use lcmtypes::{cdsp, LcmMessage};
 use nodes::lab::demonstrator::{summarize, TaskReport};
@@ -74,6 +75,28 @@ pub struct LabArgs {
     /// time; costs about a third more wall time).
     #[arg(long)]
     pub record: bool,
+    /// Spread the session over N emulated hosts: network namespaces joined by a bridge, created
+    /// for the session and removed after it (needs root and iproute2). The placement is the
+    /// spec's hosts, or the default spread (cmd::lab_hosts).
+    #[arg(long)]
+    pub hosts: Option<usize>,
+    /// With --hosts: percent of datagrams every host drops on arrival from another host.
+    #[arg(long, requires = "hosts")]
+    pub loss: Option<f64>,
+    /// With --hosts: one-way delay on every link in ms (needs the kernel's sch_netem).
+    #[arg(long, requires = "hosts")]
+    pub delay: Option<u32>,
+    /// With --hosts: the namespaces are PREFIX-sw, PREFIX-h1, … [default: lab<port>].
+    #[arg(long, requires = "hosts")]
+    pub netns_prefix: Option<String>,
+    /// This machine's name among the spec's `host` keys: only the nodes placed here (and on
+    /// `localhost`) start [default: the machine's hostname].
+    #[arg(long)]
+    pub here: Option<String>,
+    /// Write the session as systemd units, one per node and host, into DIR and exit (the spec
+    /// needs a port: --port or lcm.port).
+    #[arg(long)]
+    pub systemd: Option<PathBuf>,
 }
 
 impl LabArgs {
@@ -142,23 +165,43 @@ impl Drop for Proc {
     }
 }
 
-fn spawn(bin_dir: &Path, name: &str, args: &[String], logs: &Path) -> anyhow::Result<Proc> {
-    let exe = bin_dir.join(name);
-    if !exe.exists() {
-        bail!(
-            "node binary {} is missing: build it with `cargo build --release --workspace` (tools/lab does)",
-            exe.display()
-        );
-    }
+fn spawn(mut cmd: Command, name: &str, logs: &Path) -> anyhow::Result<Proc> {
     let log = std::fs::File::create(logs.join(format!("{name}.log")))?;
-    let child = Command::new(&exe)
-        .args(args)
+    let child = cmd
         .stdout(Stdio::null())
         .stderr(log)
         .env("RUST_LOG", std::env::var("RUST_LOG").unwrap_or_else(|_| "warn".into()))
         .spawn()
-        .with_context(|| format!("starting {}", exe.display()))?;
+        .with_context(|| format!("starting {name}"))?;
     Ok(Proc { name: name.into(), child })
+}
+
+/// The machine's host name (what `--here` defaults to).
+fn hostname() -> String {
+    let mut buf = [0u8; 256];
+    // SAFETY: gethostname writes at most buf.len() bytes into buf.
+    let r = unsafe { libc::gethostname(buf.as_mut_ptr().cast(), buf.len()) };
+    if r != 0 {
+        return "localhost".into();
+    }
+    let end = buf.iter().position(|&b| b == 0).unwrap_or(buf.len());
+    String::from_utf8_lossy(&buf[..end]).into_owned()
+}
+
+static INTERRUPTED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+extern "C" fn on_interrupt(_: libc::c_int) {
+    INTERRUPTED.store(true, std::sync::atomic::Ordering::SeqCst);
+}
+
+/// Ctrl-C and SIGTERM end the session through the normal path, so the nodes are stopped and
+/// the emulated hosts removed.
+fn catch_interrupts() {
+    // SAFETY: the handler only stores to an atomic.
+    unsafe {
+        libc::signal(libc::SIGINT, on_interrupt as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, on_interrupt as *const () as libc::sighandler_t);
+    }
 }
 
 pub fn run(a: LabArgs) -> anyhow::Result<()> {
@@ -171,6 +214,38 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
     let wall0 = Instant::now();
     let exe = std::env::current_exe().context("locating the cdsp binary")?;
     let bin_dir = exe.parent().context("cdsp has no parent directory")?.to_path_buf();
+    if let Some(dir) = &a.systemd {
+        for f in super::lab_systemd::write(&spec, dir, &bin_dir)? {
+            println!("{}", f.display());
+        }
+        return Ok(());
+    }
+    for node in LabNode::ALL {
+        if !bin_dir.join(node.name()).exists() {
+            bail!(
+                "node binary {} is missing: build it with `cargo build --release --workspace` (tools/lab does)",
+                bin_dir.join(node.name()).display()
+            );
+        }
+    }
+    let port = spec.lcm.port.unwrap_or(20_000 + (std::process::id() % 20_000) as u16);
+    spec.lcm.port = Some(port);
+    catch_interrupts();
+    // Declared before the nodes so that it is dropped (the namespaces removed) after them.
+    let mut placement = match a.hosts {
+        Some(n) => {
+            let prefix = a.netns_prefix.clone().unwrap_or_else(|| format!("lab{port}"));
+            Placement::emulated(&mut spec, n, &prefix, a.loss, a.delay)?
+        }
+        None => Placement::local(&spec, &a.here.clone().unwrap_or_else(hostname)),
+    };
+    if placement.nodes.is_empty() {
+        bail!(
+            "no node of the spec is placed on this machine ({}); the spec's hosts are {} (--here NAME says which this is)",
+            a.here.clone().unwrap_or_else(hostname),
+            spec.hosts().join(", ")
+        );
+    }
     let out = spec.out.clone();
     let logs = out.join("logs");
     for d in [&out, &logs] {
@@ -188,8 +263,6 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
     for f in [&results, &status_file, &spec.recorder_out()] {
         let _ = std::fs::remove_file(f);
     }
-    let port = spec.lcm.port.unwrap_or(20_000 + (std::process::id() % 20_000) as u16);
-    spec.lcm.port = Some(port);
     let url = spec.url()?;
     let spec_file = out.join("session.toml");
     std::fs::write(&spec_file, spec.to_toml()).with_context(|| format!("writing {}", spec_file.display()))?;
@@ -201,53 +274,91 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
         spec.seed,
         if realtime { "live (wall clock)" } else { "lockstep simulated time" }
     );
-
-    // 1. The logger first, and wait until it records. lcm-logger 1.3.1 keeps LCM's default
-    // 30-message subscription queue and would drop messages whenever it is descheduled; the
-    // preloaded queue shim raises it (nodes::lcm::logger). Without the shim we refuse to start.
-    let log_path = out.join("session.lcmlog");
-    let _ = std::fs::remove_file(&log_path);
-    let shim = nodes::lcm::logger::find_queue_shim(&bin_dir)?;
-    let logger = nodes::lcm::logger::logger_command(&url, &log_path, &shim)
-        .spawn()
-        .context("starting lcm-logger (apt-get install liblcm-bin; tools/lab installs it)")?;
-    let mut logger = Proc { name: "lcm-logger".into(), child: logger };
-    let lcm = Arc::new(Lcm::new(&url)?);
-    let probe = cdsp::Heartbeat {
-        node: "cdsp_lab".into(),
-        status: "probing lcm-logger".into(),
-        ..Default::default()
-    };
-    let probe = registry::LCM_LOGGER_PROBE.encode(&probe)?;
-    let t = Instant::now();
-    while std::fs::metadata(&log_path).map(|m| m.len() == 0).unwrap_or(true) {
-        // In LCM's reserved namespace: how many probes get recorded depends on start-up timing,
-        // and `cdsp log diff` leaves LCM's channels out by rule (cmd::log_filter::is_lcm_reserved).
-        lcm.publish(registry::LCM_LOGGER_PROBE.name(), &probe)?;
-        std::thread::sleep(Duration::from_millis(50));
-        if t.elapsed() > Duration::from_secs(15) {
-            bail!("lcm-logger recorded nothing within 15 s on {url}: is multicast routable? (ip route add 224.0.0.0/4 dev lo)");
-        }
+    for line in placement.describe(&spec) {
+        eprintln!("  {line}");
     }
-    // The definitions of every type, before any node runs, so the log describes itself (no
-    // node subscribes to this channel, and the lockstep driver, not started yet, never counts
-    // it). Stamped 0 in lockstep, the session's start, so two runs log the same bytes.
-    let catalog_utime = if a.realtime { nodes::runtime::live::wall_utime() } else { 0 };
-    lcm.publish(lcmtypes::catalog::CHANNEL, &lcmtypes::catalog::this_build_bytes(catalog_utime))?;
+
+    // 1. The logger first (beside the driver), and wait until it records. lcm-logger 1.3.1
+    // keeps LCM's default 30-message subscription queue and would drop messages whenever it is
+    // descheduled; the preloaded queue shim raises it (nodes::lcm::logger). Without the shim we
+    // refuse to start.
+    let log_path = out.join("session.lcmlog");
+    let mut logger = None;
+    let mut lcm = None;
+    if placement.logger {
+        let _ = std::fs::remove_file(&log_path);
+        let shim = nodes::lcm::logger::find_queue_shim(&bin_dir)?;
+        let plain = nodes::lcm::logger::logger_command(&url, &log_path, &shim);
+        let mut cmd = placement.command(spec.logger_host(), plain.get_program());
+        cmd.args(plain.get_args());
+        for (k, v) in plain.get_envs() {
+            if let Some(v) = v {
+                cmd.env(k, v);
+            }
+        }
+        let child = cmd
+            .stdout(Stdio::null())
+            .spawn()
+            .context("starting lcm-logger (apt-get install liblcm-bin; tools/lab installs it)")?;
+        logger = Some(Proc { name: "lcm-logger".into(), child });
+        // This process talks on the logger's host.
+        if let Some(ns) = placement.namespace(spec.logger_host()) {
+            super::lab_hosts::enter_namespace(ns)?;
+        }
+        let l = Arc::new(Lcm::new(&url)?);
+        let probe = cdsp::Heartbeat {
+            node: "cdsp_lab".into(),
+            status: "probing lcm-logger".into(),
+            ..Default::default()
+        };
+        let probe = registry::LCM_LOGGER_PROBE.encode(&probe)?;
+        let t = Instant::now();
+        while std::fs::metadata(&log_path).map(|m| m.len() == 0).unwrap_or(true) {
+            // In LCM's reserved namespace: how many probes get recorded depends on start-up
+            // timing, and `cdsp log diff` leaves LCM's channels out by rule
+            // (cmd::log_filter::is_lcm_reserved).
+            l.publish(registry::LCM_LOGGER_PROBE.name(), &probe)?;
+            std::thread::sleep(Duration::from_millis(50));
+            if t.elapsed() > Duration::from_secs(15) {
+                bail!("lcm-logger recorded nothing within 15 s on {url}: is multicast routable? (ip route add 224.0.0.0/4 dev lo)");
+            }
+        }
+        // The definitions of every type, before any node runs, so the log describes itself (no
+        // node subscribes to this channel, and the lockstep driver, not started yet, never
+        // counts it). Stamped 0 in lockstep, the session's start, so two runs log the same bytes.
+        let catalog_utime = if a.realtime { nodes::runtime::live::wall_utime() } else { 0 };
+        l.publish(lcmtypes::catalog::CHANNEL, &lcmtypes::catalog::this_build_bytes(catalog_utime))?;
+        lcm = Some(l);
+    }
 
     // 2. The nodes, each with the spec; the driver (the lockstep master) last.
-    let args = ["--spec".to_string(), spec_file.display().to_string()];
     let mut procs = Vec::new();
     let mut driver = None;
-    for node in spec.nodes() {
-        let p = spawn(&bin_dir, node.name(), &args, &logs)?;
+    for &node in &placement.nodes {
+        let mut cmd = placement.command(spec.host(node), bin_dir.join(node.name()));
+        cmd.arg("--spec").arg(&spec_file);
+        let p = spawn(cmd, node.name(), &logs)?;
         if node == LabNode::BaxterDriver {
             driver = Some(p);
         } else {
             procs.push(p);
         }
     }
-    let mut driver = driver.context("the spec has no driver")?;
+    let Some(mut driver) = driver else {
+        // Another machine runs the driver: supervise this machine's nodes until they end.
+        eprintln!("cdsp lab: the driver runs on {}; waiting for this machine's nodes", spec.logger_host());
+        for p in procs.iter_mut() {
+            let s = p.child.wait()?;
+            if !s.success() {
+                bail!(
+                    "node {} exited with {s}; see {}",
+                    p.name,
+                    logs.join(format!("{}.log", p.name)).display()
+                );
+            }
+        }
+        return Ok(());
+    };
 
     // 3. Watch the demonstrator's heartbeat while the session runs. In lockstep it is read from
     // the status file the demonstrator keeps: joining the session URL would make this process one
@@ -255,16 +366,26 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
     let status = Arc::new(Mutex::new(String::from("starting")));
     if realtime {
         let st = status.clone();
-        lcm.subscribe("HEARTBEAT_DEMONSTRATOR", move |m| {
-            if let Ok(h) = cdsp::Heartbeat::decode(&m.data) {
-                *st.lock().unwrap() = nodes::runtime::heartbeat_line(&h);
-            }
-        })?;
+        lcm.as_ref().context("the driver runs here, so does the logger")?.subscribe(
+            "HEARTBEAT_DEMONSTRATOR",
+            move |m| {
+                if let Ok(h) = cdsp::Heartbeat::decode(&m.data) {
+                    *st.lock().unwrap() = nodes::runtime::heartbeat_line(&h);
+                }
+            },
+        )?;
     }
     let bar = indicatif::ProgressBar::new_spinner();
     bar.enable_steady_tick(Duration::from_millis(200));
     let driver_status = loop {
-        if realtime {
+        if INTERRUPTED.load(std::sync::atomic::Ordering::SeqCst) {
+            bar.finish_and_clear();
+            bail!(
+                "interrupted: the nodes are stopped{}",
+                if a.hosts.is_some() { " and the emulated hosts removed" } else { "" }
+            );
+        }
+        if let (true, Some(lcm)) = (realtime, &lcm) {
             lcm.handle_timeout(Duration::from_millis(100))?;
         } else {
             std::thread::sleep(Duration::from_millis(100));
@@ -303,9 +424,12 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
     }
     drop(procs);
     std::thread::sleep(Duration::from_millis(300));
-    // SAFETY: kill(2) on our own child: SIGINT makes lcm-logger flush and close the log.
-    unsafe { libc::kill(logger.child.id() as i32, libc::SIGINT) };
-    let _ = logger.child.wait();
+    if let Some(logger) = &mut logger {
+        // SAFETY: kill(2) on our own child: SIGINT makes lcm-logger flush and close the log.
+        unsafe { libc::kill(logger.child.id() as i32, libc::SIGINT) };
+        let _ = logger.child.wait();
+    }
+    placement.teardown();
 
     // 4. The report.
     let text = std::fs::read_to_string(&results).with_context(|| {
@@ -417,6 +541,16 @@ fn report_md(r: &serde_json::Value, a: &SessionSpec) -> String {
             t["max_detour_mm"].as_f64().map_or("–".to_string(), |x| format!("{x:.0}")),
             t["model_hash"].as_str().unwrap_or("").chars().take(12).collect::<String>()
         );
+    }
+    if !a.all_local() {
+        s += "\nPlacement: ";
+        s += &LabNode::ALL
+            .iter()
+            .filter(|n| a.nodes().contains(n))
+            .map(|&n| format!("{} on {}", n.name(), a.host(n)))
+            .collect::<Vec<_>>()
+            .join(", ");
+        s += &format!(", lcm-logger on {}.\n", a.logger_host());
     }
     let fails: Vec<String> = r["tasks"]
         .as_array()

@@ -3,7 +3,11 @@
 
 #![allow(dead_code)] // each test file uses a part
 
+use lcmtypes::LcmMessage;
+use nodes::lcm::eventlog::EventLog;
+use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
+use std::path::Path;
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 
@@ -93,4 +97,41 @@ pub fn in_ns(ns: &str, script: &str, args: &[&str]) -> Command {
     let mut c = Command::new("ip");
     c.args(["netns", "exec", ns]).arg(python()).args(["-c", script]).args(args);
     c
+}
+
+/// Every channel's payloads in `out/log`, with the run's own directory `out` masked out (the
+/// session recorder's heartbeat says where it writes: `.../a/...` in one run, `.../b/...` in the
+/// other).
+pub fn channels(out: &Path, log: &str) -> BTreeMap<String, Vec<Vec<u8>>> {
+    let dir = out.display().to_string().into_bytes();
+    let mask = |mut d: Vec<u8>| {
+        let mut i = 0;
+        while i + dir.len() <= d.len() {
+            if d[i..i + dir.len()] == dir[..] {
+                d[i..i + dir.len()].fill(b'#');
+                i += dir.len();
+            } else {
+                i += 1;
+            }
+        }
+        d
+    };
+    let mut m: BTreeMap<String, Vec<Vec<u8>>> = BTreeMap::new();
+    for e in EventLog::open(out.join(log)).unwrap().read_all().unwrap() {
+        // LCM's own traffic (its udpm self-test, the logger probe) is sent at times of each
+        // process's own; the rule `cdsp log diff` uses keeps it out. Everything else counts,
+        // the lockstep start-up included: its warm-up clocks travel on the ack URL.
+        if e.channel == "SIM_CLOCK" {
+            let c = lcmtypes::cdsp::SimClock::decode(&e.data).unwrap();
+            assert_ne!(
+                c.tick,
+                nodes::runtime::lockstep::WARMUP_TICK,
+                "{log}: a warm-up clock on the session URL"
+            );
+        }
+        if !(e.channel.starts_with("LCM_") || e.channel.starts_with("#!")) {
+            m.entry(e.channel).or_default().push(mask(e.data));
+        }
+    }
+    m
 }

@@ -1,0 +1,164 @@
+//! `cdsp lab --hosts 3`: the reduced session of `lab.rs` spread over three emulated hosts
+//! (network namespaces `PREFIX-h1..h3` on one bridge, made and removed by the command) gives the
+//! same report, the same models and demonstrations on disk, and the same recorded session as on
+//! one host. Also: `cdsp lab --systemd` and `cdsp node`. Needs root (namespaces) and runs inside
+//! the caller's namespace for the one-host run. Ports 7911, 7913 (and their ack ports).
+
+mod common;
+
+use common::channels;
+use std::path::Path;
+
+const REDUCED: [&str; 9] =
+    ["--tasks", "wire-insertion", "--demos", "3", "--trials", "2", "--seed", "1", "--record"];
+
+/// Runs `cdsp lab REDUCED EXTRA --port PORT --out OUT`; its report without the wall time.
+fn lab(extra: &[&str], out: &Path, port: u16) -> serde_json::Value {
+    let st = common::cdsp()
+        .arg("lab")
+        .args(REDUCED)
+        .args(extra)
+        .args(["--port", &port.to_string(), "--out"])
+        .arg(out)
+        .status()
+        .unwrap();
+    assert!(st.success(), "cdsp lab {extra:?} failed; logs in {}", out.join("logs").display());
+    let mut r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    r.as_object_mut().unwrap().remove("wall_seconds");
+    r
+}
+
+/// Every file under `dir` (recursively) with its bytes, by relative path.
+fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    fn walk(root: &Path, d: &Path, v: &mut Vec<(String, Vec<u8>)>) {
+        for e in std::fs::read_dir(d).unwrap().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                walk(root, &p, v);
+            } else {
+                v.push((p.strip_prefix(root).unwrap().display().to_string(), std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    let mut v = Vec::new();
+    walk(dir, dir, &mut v);
+    v.sort();
+    v
+}
+
+/// Asserts that two runs recorded the same messages on every channel of `log`.
+fn same_channels(a: &Path, b: &Path, log: &str) {
+    let (ca, cb) = (channels(a, log), channels(b, log));
+    assert!(ca.get("ENDPOINT_STATE").is_some_and(|v| v.len() > 1000), "{log}: the session was not recorded");
+    assert_eq!(ca.keys().collect::<Vec<_>>(), cb.keys().collect::<Vec<_>>(), "{log}: channels");
+    for (ch, va) in &ca {
+        let vb = &cb[ch];
+        let first = va.iter().zip(vb).position(|(x, y)| x != y);
+        assert!(
+            va.len() == vb.len() && first.is_none(),
+            "{log}, {ch}: {} vs {} messages, first difference at {first:?}",
+            va.len(),
+            vb.len()
+        );
+    }
+}
+
+#[test]
+fn a_session_over_three_emulated_hosts_matches_the_same_session_on_one() {
+    let dir = tempfile::tempdir().unwrap();
+    // Names of one length: the logs are compared with the run directory masked out.
+    let (one, three) = (dir.path().join("a"), dir.path().join("b"));
+    let prefix = common::prefix("lh");
+    let r1 = lab(&[], &one, 7911);
+    let r3 = lab(&["--hosts", "3", "--netns-prefix", &prefix], &three, 7913);
+    assert_eq!(r1, r3, "one host and three hosts: the same report");
+    assert_eq!(r3["tasks"][0]["successes"], 2, "{r3}");
+    assert!(common::namespaces(&prefix).is_empty(), "the emulated hosts were not removed");
+    // The placement ran as the default spread says, and every node found its peers.
+    let ran = std::fs::read_to_string(three.join("session.toml")).unwrap();
+    for (node, host) in [("trainer", 2), ("pose_generator", 3), ("demo_logger", 3), ("baxter_driver", 1)] {
+        let key = format!("[nodes.{node}]\nhost = \"{prefix}-h{host}\"");
+        assert!(ran.contains(&key), "{key} not in\n{ran}");
+    }
+    assert!(ran.contains("ttl = 1"), "{ran}");
+    for d in ["models", "demos"] {
+        let (a, b) = (files(&one.join(d)), files(&three.join(d)));
+        assert!(!a.is_empty(), "{d} is empty");
+        assert_eq!(a, b, "{d}: the same files with the same bytes");
+    }
+    // lcm-logger beside the driver heard every host; the recorder followed the same ticks.
+    for log in ["session.lcmlog", "session.recorded.lcmlog"] {
+        same_channels(&one, &three, log);
+    }
+}
+
+#[test]
+fn systemd_units_per_host_and_the_per_host_command() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = dir.path().join("lab.toml");
+    std::fs::write(
+        &spec,
+        "record = true\n[lcm]\nport = 7915\nttl = 1\n[nodes.trainer]\nhost = \"ws\"\n[nodes.baxter_driver]\nhost = \"robot\"\n\
+         [nodes.demonstrator]\nhost = \"robot\"\n[nodes.session_recorder]\nhost = \"robot\"\n\
+         [nodes.pose_generator]\nhost = \"robot\"\n[nodes.demo_logger]\nhost = \"robot\"\n",
+    )
+    .unwrap();
+    let units = dir.path().join("units");
+    let out =
+        common::cdsp().args(["lab", "--spec"]).arg(&spec).arg("--systemd").arg(&units).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let names = |h: &str| {
+        let mut v: Vec<String> = std::fs::read_dir(units.join(h))
+            .unwrap()
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .collect();
+        v.sort();
+        v
+    };
+    assert_eq!(names("ws"), ["cdsp-trainer.service"]);
+    assert_eq!(
+        names("robot"),
+        [
+            "cdsp-baxter_driver.service",
+            "cdsp-demo_logger.service",
+            "cdsp-demonstrator.service",
+            "cdsp-lcm-logger.service",
+            "cdsp-pose_generator.service",
+            "cdsp-session_recorder.service"
+        ]
+    );
+    let trainer = std::fs::read_to_string(units.join("ws/cdsp-trainer.service")).unwrap();
+    let written = units.join("session.toml");
+    let bin = Path::new(env!("CARGO_BIN_EXE_cdsp")).parent().unwrap().canonicalize().unwrap();
+    assert!(
+        trainer.contains(&format!(
+            "ExecStart={} --spec {}\n",
+            bin.join("trainer").display(),
+            written.display()
+        )),
+        "{trainer}"
+    );
+    let s = nodes::lab::spec::SessionSpec::load(&written).unwrap();
+    assert_eq!((s.lcm.port, s.host(nodes::lab::registry::LabNode::Trainer)), (Some(7915), "ws"));
+    assert!(s.out.is_absolute());
+    // Without a port the hosts could not agree on one.
+    std::fs::write(&spec, "").unwrap();
+    let out =
+        common::cdsp().args(["lab", "--spec"]).arg(&spec).arg("--systemd").arg(&units).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("fixed port"), "{err}");
+    std::fs::write(&spec, "[lcm]\nttl = 1\nport = 7915\n[nodes.trainer]\nhost = \"ws\"\n").unwrap();
+    // The per-host command: a node by name, refusing unknown names and bad specs.
+    let out = common::cdsp().args(["node", "juggler", "--spec"]).arg(&spec).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("unknown node \"juggler\"") && err.contains("trainer"),
+        "{err}"
+    );
+    std::fs::write(&spec, "trails = 1\n").unwrap();
+    let out = common::cdsp().args(["node", "trainer", "--spec"]).arg(&spec).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("key `trails`"), "{err}");
+}
