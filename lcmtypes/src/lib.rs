@@ -88,7 +88,7 @@ include!(concat!(env!("OUT_DIR"), "/lcmtypes_generated.rs"));
 impl cdsp::SimClock {
     /// A clock at `utime`, `tick` with no channel counts (warm-up and end ticks, tests).
     pub fn new(utime: i64, tick: i64) -> Self {
-        Self { utime, tick, num_channels: 0, channels: Vec::new(), counts: Vec::new() }
+        Self { utime, tick, num_channels: 0, channels: Vec::new(), counts: Vec::new(), lasts: Vec::new() }
     }
 }
 

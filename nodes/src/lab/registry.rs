@@ -302,6 +302,13 @@ registry! {
     SIM_ACK: cdsp::SimAck, from [Party::Followers], to [Party::Master],
         Rate::While { period_us: STATE_PERIOD, while_: "a lockstep session runs" }, Reliable, Acks,
         recorded: false;
+    "Lockstep: a request for lost messages (a follower's for a channel's range, the master's for
+    every follower's outputs of a tick). Only on lossy links."
+    SIM_NACK: cdsp::SimNack, from [Party::Master, Party::Followers], to [Party::Master, Party::Followers],
+        Rate::Event { when: "a tick lacks messages for 20 ms" }, Stream, Session, recorded: false;
+    "Lockstep: lost messages re-sent by their publisher, with their numbers on their channel."
+    SIM_REPAIR: cdsp::SimRepair, from [Party::Master, Party::Followers], to [Party::Master, Party::Followers],
+        Rate::Event { when: "a request for lost messages" }, Stream, Session, recorded: false;
     "`cdsp lab`'s probe, repeated until `lcm-logger` records. In LCM's reserved `LCM_` namespace:
     how many are recorded depends on start-up timing, and `cdsp log diff` leaves LCM's channels
     out by rule."

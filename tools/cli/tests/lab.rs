@@ -34,6 +34,7 @@ fn lab(args: &[&str], out: &Path, port: u16) -> serde_json::Value {
     let mut r: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     r.as_object_mut().unwrap().remove("wall_seconds");
+    r.as_object_mut().unwrap().remove("resent");
     r
 }
 

@@ -12,8 +12,9 @@ use std::path::Path;
 const REDUCED: [&str; 9] =
     ["--tasks", "wire-insertion", "--demos", "3", "--trials", "2", "--seed", "1", "--record"];
 
-/// Runs `cdsp lab REDUCED EXTRA --port PORT --out OUT`; its report without the wall time.
-fn lab(extra: &[&str], out: &Path, port: u16) -> serde_json::Value {
+/// Runs `cdsp lab REDUCED EXTRA --port PORT --out OUT`; its report without the wall time and
+/// the re-sent counts, and those counts.
+fn lab(extra: &[&str], out: &Path, port: u16) -> (serde_json::Value, serde_json::Value) {
     let st = common::cdsp()
         .arg("lab")
         .args(REDUCED)
@@ -26,7 +27,8 @@ fn lab(extra: &[&str], out: &Path, port: u16) -> serde_json::Value {
     let mut r: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     r.as_object_mut().unwrap().remove("wall_seconds");
-    r
+    let resent = r.as_object_mut().unwrap().remove("resent").expect("report.json has a resent object");
+    (r, resent)
 }
 
 /// Every file under `dir` (recursively) with its bytes, by relative path.
@@ -70,8 +72,8 @@ fn a_session_over_three_emulated_hosts_matches_the_same_session_on_one() {
     // Names of one length: the logs are compared with the run directory masked out.
     let (one, three) = (dir.path().join("a"), dir.path().join("b"));
     let prefix = common::prefix("lh");
-    let r1 = lab(&[], &one, 7911);
-    let r3 = lab(&["--hosts", "3", "--netns-prefix", &prefix], &three, 7913);
+    let (r1, _) = lab(&[], &one, 7911);
+    let (r3, _) = lab(&["--hosts", "3", "--netns-prefix", &prefix], &three, 7913);
     assert_eq!(r1, r3, "one host and three hosts: the same report");
     assert_eq!(r3["tasks"][0]["successes"], 2, "{r3}");
     assert!(common::namespaces(&prefix).is_empty(), "the emulated hosts were not removed");
@@ -90,6 +92,29 @@ fn a_session_over_three_emulated_hosts_matches_the_same_session_on_one() {
     // lcm-logger beside the driver heard every host; the recorder followed the same ticks.
     for log in ["session.lcmlog", "session.recorded.lcmlog"] {
         same_channels(&one, &three, log);
+    }
+}
+
+#[test]
+fn with_3_percent_loss_on_every_link_the_session_is_the_same_and_the_report_says_what_was_resent() {
+    let dir = tempfile::tempdir().unwrap();
+    let (one, lossy) = (dir.path().join("a"), dir.path().join("b"));
+    let prefix = common::prefix("ll");
+    let (r1, _) = lab(&[], &one, 7931);
+    let (r3, resent) = lab(&["--hosts", "3", "--loss", "3", "--netns-prefix", &prefix], &lossy, 7933);
+    assert_eq!(r1, r3, "lossless on one host and 3 % loss over three: the same report");
+    assert!(common::namespaces(&prefix).is_empty(), "the emulated hosts were not removed");
+    let resent = resent.as_object().unwrap();
+    let messages: u64 =
+        resent.iter().filter(|(k, _)| *k != "SIM_CLOCK").map(|(_, v)| v.as_u64().unwrap()).sum();
+    eprintln!("re-sent: {resent:?}");
+    assert!(messages > 0, "3 % loss and nothing re-sent: {resent:?}");
+    for d in ["models", "demos"] {
+        assert_eq!(files(&one.join(d)), files(&lossy.join(d)), "{d}: the same files with the same bytes");
+    }
+    // The session's stream (repeated clocks dropped, repairs folded in) is the lossless one.
+    for log in ["session.lcmlog", "session.recorded.lcmlog"] {
+        same_channels(&one, &lossy, log);
     }
 }
 

@@ -46,11 +46,12 @@
 //! ([`run_follower`], [`run_master`]).
 
 pub mod protocol;
+pub mod repair;
 pub mod transport;
 
 pub use protocol::{
-    Follower, FollowerStep, Master, END_TICK, LCM_SELF_TEST_CHANNEL, SIM_ACK_CHANNEL, SIM_CLOCK_CHANNEL,
-    WARMUP_TICK,
+    is_protocol_channel, Follower, FollowerStep, Master, END_TICK, LCM_SELF_TEST_CHANNEL, SIM_ACK_CHANNEL,
+    SIM_CLOCK_CHANNEL, WARMUP_TICK,
 };
 pub use transport::{
     ack_url_for, run_follower, run_follower_host, run_master, run_master_host, AckPath, FollowerHooks,

@@ -3,8 +3,9 @@
 //! for acknowledgements). No LCM, no threads, no clock: the transports and the in-process lab
 //! feed them bytes. See the [module docs](super) for the protocol.
 
+use super::repair::{fold, nack_msg, repair_messages, SIM_NACK_CHANNEL, SIM_REPAIR_CHANNEL};
 use crate::runtime::{Node, NodeHost, Outgoing};
-use lcmtypes::cdsp::{SimAck, SimClock};
+use lcmtypes::cdsp::{SimAck, SimClock, SimRepair};
 use lcmtypes::LcmMessage;
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
@@ -28,10 +29,39 @@ pub struct FollowerStep {
     pub outputs: Vec<Outgoing>,
 }
 
-/// Channels that are never counted nor buffered: the protocol's own and LCM's start-up
-/// self-test (sent by every process when it first subscribes, at a time of its own).
-fn is_protocol_channel(channel: &str) -> bool {
-    channel == SIM_CLOCK_CHANNEL || channel == SIM_ACK_CHANNEL || channel == LCM_SELF_TEST_CHANNEL
+/// Channels that are never counted nor buffered: the protocol's own (clock, acks, requests for
+/// lost messages and their repairs) and LCM's start-up self-test (sent by every process when it
+/// first subscribes, at a time of its own).
+pub fn is_protocol_channel(channel: &str) -> bool {
+    matches!(
+        channel,
+        SIM_CLOCK_CHANNEL | SIM_ACK_CHANNEL | SIM_NACK_CHANNEL | SIM_REPAIR_CHANNEL | LCM_SELF_TEST_CHANNEL
+    )
+}
+
+/// The hash a clock carries of a channel's last message (FNV-1a, 64 bits, as an `int64_t`).
+pub fn message_hash(data: &[u8]) -> i64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in data {
+        h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+    }
+    h as i64
+}
+
+/// A decoded repair: its channel, the number of its first message, the messages.
+fn decode_repair(data: &[u8]) -> Option<(String, i64, Vec<Vec<u8>>)> {
+    let r = SimRepair::decode(data).map_err(|e| tracing::warn!("bad sim repair message: {e}")).ok()?;
+    let msgs = repair_messages(&r);
+    if msgs.is_none() {
+        tracing::warn!(channel = r.channel, "sim repair message whose sizes do not add up: ignored");
+    }
+    Some((r.channel, r.first, msgs?))
+}
+
+/// The part of a repair (messages `first …`) from number `base` on, if it reaches that far.
+fn from_base(first: i64, msgs: &[Vec<u8>], base: i64) -> Option<&[Vec<u8>]> {
+    let skip = usize::try_from(base - first).ok()?;
+    (skip < msgs.len()).then(|| &msgs[skip..])
 }
 
 /// LCM's udpm self-test channel.
@@ -112,15 +142,64 @@ impl<N: Node> Follower<N> {
     }
 
     /// For the pending tick: `(channel, arrived, needed)` of every channel still short.
+    ///
+    /// A channel counts as short also when its count is made up but the message in the last
+    /// counted place is not the one the clock names (`lasts`): one was lost and a later tick's
+    /// message, arrived early, took its place; `arrived` then says one less than needed.
     pub fn missing(&self) -> Vec<(String, usize, usize)> {
         let Some(c) = &self.pending else { return Vec::new() };
+        let lasts: BTreeMap<&str, i64> =
+            c.channels.iter().map(String::as_str).zip(c.lasts.iter().copied()).collect();
         self.needed(c)
             .into_iter()
             .filter_map(|(ch, need)| {
-                let have = self.inbox.get(&ch).map_or(0, VecDeque::len);
-                (have < need).then_some((ch, have, need))
+                let q = self.inbox.get(&ch);
+                let have = q.map_or(0, VecDeque::len);
+                if have < need {
+                    return Some((ch, have, need));
+                }
+                let wrong = need > 0
+                    && lasts
+                        .get(ch.as_str())
+                        .is_some_and(|&h| q.is_some_and(|q| message_hash(&q[need - 1]) != h));
+                wrong.then_some((ch, need - 1, need))
             })
             .collect()
+    }
+
+    /// Requests for what the pending tick still lacks: `(channel, first, count)`, from the
+    /// first message not yet delivered up to the clock's count (the publisher re-sends them all;
+    /// [`Follower::on_repair`] keeps one copy of each).
+    pub fn requests(&self) -> Vec<(String, i64, i64)> {
+        let Some(c) = &self.pending else { return Vec::new() };
+        let needed: BTreeMap<String, usize> = self.needed(c).into_iter().collect();
+        self.missing()
+            .into_iter()
+            .map(|(ch, _, need)| {
+                let first = self.delivered.get(&ch).copied().unwrap_or(0);
+                let n = needed.get(&ch).copied().unwrap_or(need);
+                (ch, first, n as i64)
+            })
+            .collect()
+    }
+
+    /// A request message for each of [`Follower::requests`].
+    pub fn request_msgs(&self) -> Vec<Vec<u8>> {
+        let (utime, tick) = self.pending.as_ref().map_or((0, -1), |c| (c.utime, c.tick));
+        let node = self.host.node().name();
+        self.requests().into_iter().map(|(ch, first, n)| nack_msg(utime, tick, node, &ch, first, n)).collect()
+    }
+
+    /// Folds re-sent messages into the inbox (see [`super::repair`]): those already held are
+    /// not kept twice, those delivered are ignored. Returns how many were new.
+    pub fn on_repair(&mut self, data: &[u8]) -> usize {
+        let Some((ch, first, msgs)) = decode_repair(data) else { return 0 };
+        if !self.subs.contains(&ch) {
+            return 0;
+        }
+        let base = self.delivered.get(&ch).copied().unwrap_or(0);
+        let Some(truth) = from_base(first, &msgs, base) else { return 0 };
+        fold(self.inbox.entry(ch).or_default(), truth)
     }
 
     /// Handles a clock message. Returns the step of a new tick if its messages are all there
@@ -216,6 +295,11 @@ pub struct Master<N: Node> {
     published: BTreeMap<String, i64>,
     /// Channels the master publishes on (their loop-back copies are not counted twice).
     own: BTreeSet<String>,
+    /// The hash of the last message counted on each channel (what the next clock carries).
+    lasts: BTreeMap<String, i64>,
+    /// `published` when the current tick began: the number of each channel's first message of
+    /// the tick.
+    tick_base: BTreeMap<String, i64>,
     /// Messages that reached the master since tick 0 …
     received: u64,
     /// … and how many the master and the acks of its followers say were published.
@@ -238,6 +322,8 @@ impl<N: Node> Master<N> {
             start,
             published: BTreeMap::new(),
             own: BTreeSet::new(),
+            tick_base: BTreeMap::new(),
+            lasts: BTreeMap::new(),
             received: 0,
             expected: 0,
             counting: false,
@@ -300,12 +386,18 @@ impl<N: Node> Master<N> {
             self.on_ack(data);
             return;
         }
+        if channel == SIM_REPAIR_CHANNEL {
+            self.on_repair(data);
+            return;
+        }
         if is_protocol_channel(channel) {
             return;
         }
         self.received += 1;
         if !self.own.contains(channel) {
             *self.published.entry(channel.to_owned()).or_default() += 1;
+            // One publisher per channel, in order: the latest arrival is the last published.
+            self.lasts.insert(channel.to_owned(), message_hash(data));
         }
         if self.subs.contains(channel) {
             self.buffer.push((channel.to_owned(), data.to_vec()));
@@ -327,6 +419,43 @@ impl<N: Node> Master<N> {
         }
     }
 
+    /// Folds re-sent messages of a follower's channel into the current tick: counts those that
+    /// had not arrived and buffers them in their place (see [`super::repair`]). Returns how many
+    /// were new.
+    pub fn on_repair(&mut self, data: &[u8]) -> usize {
+        let Some((ch, first, msgs)) = decode_repair(data) else { return 0 };
+        if self.own.contains(&ch) || self.tick < 0 {
+            return 0;
+        }
+        let base = self.tick_base.get(&ch).copied().unwrap_or(0);
+        let Some(truth) = from_base(first, &msgs, base) else { return 0 };
+        let count = self.published.entry(ch.clone()).or_default();
+        let total = base + truth.len() as i64;
+        let new = (total - *count).max(0);
+        *count += new;
+        if new > 0 {
+            if let Some(last) = truth.last() {
+                self.lasts.insert(ch.clone(), message_hash(last));
+            }
+        }
+        self.received += new as u64;
+        if self.subs.contains(&ch) {
+            let (mine, others): (Vec<_>, Vec<_>) =
+                std::mem::take(&mut self.buffer).into_iter().partition(|(c, _)| *c == ch);
+            let mut held: VecDeque<Vec<u8>> = mine.into_iter().map(|(_, d)| d).collect();
+            fold(&mut held, truth);
+            self.buffer = others;
+            self.buffer.extend(held.into_iter().map(|d| (ch.clone(), d)));
+        }
+        new as usize
+    }
+
+    /// The request that every follower re-send what it published for the current tick (when
+    /// all acknowledged but not every message arrived).
+    pub fn request_all_msg(&self) -> Vec<u8> {
+        nack_msg(self.utime(), self.tick, self.host.node().name(), "", 0, 0)
+    }
+
     /// Starts the next tick: delivers the buffer, fires timers, and returns the outputs followed
     /// by the clock message to publish.
     pub fn begin_tick(&mut self) -> Vec<Outgoing> {
@@ -336,6 +465,7 @@ impl<N: Node> Master<N> {
             self.expected = 0;
             self.published.clear();
             self.own.clear();
+            self.lasts.clear();
         }
         self.tick = if self.tick < 0 { 0 } else { self.tick + 1 };
         self.acked.clear();
@@ -357,17 +487,21 @@ impl<N: Node> Master<N> {
         for o in &out {
             self.own.insert(o.channel.clone());
             *self.published.entry(o.channel.clone()).or_default() += 1;
+            self.lasts.insert(o.channel.clone(), message_hash(&o.data));
         }
         // All of it goes to the session URL and comes back to us by loop-back.
         self.expected += out.len() as u64;
+        self.tick_base = self.published.clone();
         let (channels, counts): (Vec<String>, Vec<i64>) =
             self.published.iter().map(|(c, n)| (c.clone(), *n)).unzip();
+        let lasts = channels.iter().map(|c| self.lasts.get(c).copied().unwrap_or(0)).collect();
         out.push(clock_msg(SimClock {
             utime: t,
             tick: self.tick,
             num_channels: channels.len() as i32,
             channels,
             counts,
+            lasts,
         }));
         out
     }
@@ -520,6 +654,7 @@ mod tests {
                 num_channels: 1,
                 channels: vec!["STATE".into()],
                 counts: vec![n],
+                lasts: vec![message_hash(&[n as u8])],
             }
             .encode()
             .unwrap()
@@ -588,5 +723,65 @@ mod tests {
         assert!(f.on_clock(b"garbage").is_empty());
         assert!(f.on_clock(&clock_msg(SimClock::new(10, END_TICK)).data).is_empty());
         assert!(f.ended());
+    }
+
+    #[test]
+    fn a_lost_message_is_asked_for_and_folded_in_once() {
+        use crate::runtime::lockstep::repair::repair_msg;
+        let clock = |tick: i64, n: i64| {
+            SimClock {
+                utime: tick * 10_000,
+                tick,
+                num_channels: 1,
+                channels: vec!["STATE".into()],
+                counts: vec![n],
+                lasts: vec![message_hash(&[n as u8 - 1])],
+            }
+            .encode()
+            .unwrap()
+        };
+        let mut f = Follower::new(NodeHost::new(Responder, 2));
+        // STATE #1 of #0..#2 was lost; #3 (a later tick's) came early.
+        f.buffer("STATE".into(), vec![0]);
+        f.buffer("STATE".into(), vec![2]);
+        assert!(f.on_clock(&clock(0, 3)).is_empty(), "two of three: the tick waits");
+        f.buffer("STATE".into(), vec![3]);
+        assert!(f.try_step().is_none(), "the early #3 is not #1");
+        assert_eq!(f.requests(), vec![("STATE".to_string(), 0, 3)]);
+        let repair = repair_msg(0, "world", "STATE", 0, &[vec![0], vec![1], vec![2]]);
+        assert_eq!(f.on_repair(&repair), 1);
+        assert_eq!(f.on_repair(&repair), 0, "a second copy of the repair adds nothing");
+        let s = f.try_step().expect("complete now");
+        assert_eq!(s.outputs.iter().map(|o| o.data[0]).collect::<Vec<_>>(), vec![0, 1, 2]);
+        assert_eq!(f.inbox["STATE"], [vec![3u8]], "#3 waits for its tick");
+        // A repair of what was delivered is ignored.
+        assert_eq!(f.on_repair(&repair), 0);
+    }
+
+    #[test]
+    fn the_master_counts_and_buffers_a_repaired_message_in_its_place() {
+        use crate::runtime::lockstep::repair::repair_msg;
+        let mut m =
+            Master::new(NodeHost::new(World { cmds: vec![], n: 0 }, 1), ["responder".to_string()], 0, 10_000)
+                .with_counting();
+        m.on_ack(&ack_msg(0, WARMUP_TICK, "responder", 0));
+        let out = m.begin_tick();
+        for o in &out {
+            m.on_message(&o.channel, &o.data);
+        }
+        // The responder published CMD a, b, c; b was lost on the way to the master.
+        m.on_ack(&ack_msg(0, 0, "responder", 3));
+        m.on_message("CMD", b"a");
+        m.on_message("CMD", b"c");
+        assert!(m.all_acked() && !m.tick_complete());
+        let ask = lcmtypes::cdsp::SimNack::decode(&m.request_all_msg()).unwrap();
+        assert_eq!(ask.channel, "");
+        let r = repair_msg(0, "responder", "CMD", 0, &[b"a".to_vec(), b"b".to_vec(), b"c".to_vec()]);
+        assert_eq!(m.on_repair(&r), 1);
+        m.on_message(SIM_REPAIR_CHANNEL, &r);
+        assert!(m.tick_complete());
+        assert_eq!(m.counts(), (4, 4));
+        m.begin_tick();
+        assert_eq!(m.host().node().cmds, vec![b"a".to_vec(), b"b".to_vec(), b"c".to_vec()]);
     }
 }

@@ -5,13 +5,16 @@
 use super::protocol::{
     ack_msg, Follower, FollowerStep, Master, SIM_ACK_CHANNEL, SIM_CLOCK_CHANNEL, WARMUP_TICK,
 };
+use super::repair::{repair_msg, History, SIM_NACK_CHANNEL, SIM_REPAIR_CHANNEL};
 use crate::lcm::{Lcm, LcmError, ReceivedMessage};
 use crate::runtime::persist::{write_atomic, Durability};
 use crate::runtime::receive::{next_message, publish_all, subscribe_into};
 use crate::runtime::{heartbeat_channel, heartbeat_line, Node, NodeHost, NodeStats, Outgoing};
 use crossbeam_channel::Receiver;
-use lcmtypes::cdsp::SimClock;
+use lcmtypes::cdsp::{SimClock, SimNack};
 use lcmtypes::LcmMessage;
+use std::cell::RefCell;
+use std::collections::BTreeMap;
 use std::os::fd::RawFd;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -112,8 +115,11 @@ pub fn run_follower_host<N: Node>(
     };
     let name = host.node().name().to_owned();
     let mut channels = host.node().subscriptions();
-    channels.push(SIM_CLOCK_CHANNEL.to_owned());
+    channels.extend([SIM_CLOCK_CHANNEL, SIM_NACK_CHANNEL, SIM_REPAIR_CHANNEL].map(String::from));
     let mut f = Follower::new(host);
+    let history = RefCell::new(History::new(HISTORY));
+    let last_ack: RefCell<Option<(i64, Vec<u8>)>> = RefCell::new(None);
+    let mut resent = Resent::default();
     let rx = subscribe_into(&lcm, &channels)?;
     // On the separate path the master's warm-up clocks come on the ack URL (see `run_master_host`),
     // heard through an LCM of their own that is dropped at tick 0: subscribing the ack LCM itself
@@ -128,13 +134,20 @@ pub fn run_follower_host<N: Node>(
     };
     let finish = |s: FollowerStep| -> Result<(), LockstepError> {
         publish_all(&lcm, &s.outputs)?;
+        let mut h = history.borrow_mut();
+        for o in &s.outputs {
+            h.record(s.tick, &o.channel, o.data.clone());
+        }
         if let Some(p) = &hooks.status_file {
             write_status(p, &name, &s.outputs);
         }
-        ack_lcm.publish(SIM_ACK_CHANNEL, &ack_msg(s.utime, s.tick, &name, s.outputs.len()))?;
+        let ack = ack_msg(s.utime, s.tick, &name, s.outputs.len());
+        ack_lcm.publish(SIM_ACK_CHANNEL, &ack)?;
+        *last_ack.borrow_mut() = Some((s.tick, ack));
         Ok(())
     };
     let mut waiting_since: Option<Instant> = None;
+    let mut asked_at: Option<Instant> = None;
     let result = (|| {
         while !stop.load(Ordering::Relaxed) && !f.ended() {
             if let Some((wl, wrx)) = &warmup {
@@ -146,7 +159,14 @@ pub fn run_follower_host<N: Node>(
                     }
                 }
             }
-            let wait = if warmup.is_some() { Duration::from_millis(20) } else { Duration::from_millis(100) };
+            // A tick still short of messages asks their publishers again every REPAIR_AFTER.
+            if f.pending_tick().is_some() && asked_at.is_some_and(|t| t.elapsed() >= REPAIR_AFTER) {
+                for r in f.request_msgs() {
+                    lcm.publish(SIM_NACK_CHANNEL, &r)?;
+                }
+                asked_at = Some(Instant::now());
+            }
+            let wait = Duration::from_millis(20);
             let Some(m) = next_message(&lcm, &rx, wait)? else {
                 if let (Some(t0), Some(tick)) = (waiting_since, f.pending_tick()) {
                     if t0.elapsed() > MESSAGE_WAIT {
@@ -165,12 +185,35 @@ pub fn run_follower_host<N: Node>(
                 if tick.is_some_and(|(t, _)| t >= 0) {
                     warmup = None;
                 }
-                for s in f.on_clock(&m.data) {
+                let steps = f.on_clock(&m.data);
+                let handled = !steps.is_empty();
+                for s in steps {
                     finish(s)?;
                 }
-                // Answer the warm-up every time (the master may have missed an answer).
-                if let Some((WARMUP_TICK, utime)) = tick {
-                    ack_lcm.publish(SIM_ACK_CHANNEL, &ack_msg(utime, WARMUP_TICK, &name, 0))?;
+                // Answer the warm-up every time (the master may have missed an answer), and a
+                // repeated clock of the tick already handled: the master lacks its ack.
+                match tick {
+                    Some((WARMUP_TICK, utime)) => {
+                        ack_lcm.publish(SIM_ACK_CHANNEL, &ack_msg(utime, WARMUP_TICK, &name, 0))?;
+                    }
+                    Some((t, _)) if !handled && f.pending_tick().is_none() => {
+                        if let Some((done, ack)) = &*last_ack.borrow() {
+                            if *done == t {
+                                ack_lcm.publish(SIM_ACK_CHANNEL, ack)?;
+                                resent.add(SIM_ACK_CHANNEL, 1);
+                            }
+                        }
+                    }
+                    _ => {}
+                }
+            } else if m.channel == SIM_NACK_CHANNEL {
+                if let Ok(n) = SimNack::decode(&m.data) {
+                    serve(&lcm, &history.borrow(), &n, &name, f.host().now(), &mut resent)?;
+                }
+            } else if m.channel == SIM_REPAIR_CHANNEL {
+                f.on_repair(&m.data);
+                if let Some(s) = f.try_step() {
+                    finish(s)?;
                 }
             } else {
                 f.buffer(m.channel, m.data);
@@ -183,11 +226,64 @@ pub fn run_follower_host<N: Node>(
                 (Some(_), None) => Some(Instant::now()),
                 (None, _) => None,
             };
+            asked_at = match (f.pending_tick(), asked_at) {
+                (Some(_), Some(t)) => Some(t),
+                (Some(_), None) => Some(Instant::now()),
+                (None, _) => None,
+            };
         }
         Ok(())
     })();
     stop.store(true, Ordering::Relaxed);
+    resent.log(&name);
     result.map(|()| f.host().stats())
+}
+
+/// How many messages a node keeps per channel to re-send: a tick's lost messages are asked for
+/// within the tick, so a few ticks' worth is plenty.
+pub const HISTORY: usize = 256;
+
+/// How long a node waits for a tick's messages or acknowledgements before it asks again.
+pub const REPAIR_AFTER: Duration = Duration::from_millis(20);
+
+/// What a node re-sent, per channel (logged when it stops).
+#[derive(Debug, Default)]
+struct Resent(BTreeMap<String, u64>);
+
+impl Resent {
+    fn add(&mut self, channel: &str, n: u64) {
+        *self.0.entry(channel.to_owned()).or_default() += n;
+    }
+    fn log(&self, node: &str) {
+        if !self.0.is_empty() {
+            tracing::info!(node, "re-sent (channel: messages): {:?}", self.0);
+        }
+    }
+}
+
+/// Answers a request for lost messages from `history`: a channel's range, or (channel "") all
+/// that was published while handling the tick. Requests for channels this node does not publish,
+/// or for messages it no longer keeps, get no answer (the asker gives up after its timeout).
+fn serve(
+    lcm: &Lcm,
+    history: &History,
+    n: &SimNack,
+    node: &str,
+    utime: i64,
+    resent: &mut Resent,
+) -> Result<(), LcmError> {
+    let mut send = |ch: &str, first: i64, msgs: &[Vec<u8>]| -> Result<(), LcmError> {
+        resent.add(ch, msgs.len() as u64);
+        lcm.publish(SIM_REPAIR_CHANNEL, &repair_msg(utime, node, ch, first, msgs))
+    };
+    if n.channel.is_empty() {
+        for (ch, first, msgs) in history.of_tick(n.tick) {
+            send(&ch, first, &msgs)?;
+        }
+    } else if let Some(msgs) = history.range(&n.channel, n.first, n.count) {
+        send(&n.channel, n.first, &msgs)?;
+    }
+    Ok(())
 }
 
 /// How long a follower waits for the messages a clock announced before it gives up: they were
@@ -299,9 +395,29 @@ pub fn run_master_host<N: Node>(
             acks: Some((ack_lcm, subscribe_into(ack_lcm, &[SIM_ACK_CHANNEL.to_owned()])?)),
         },
     };
-    let feed = |m: &mut Master<N>, (from, msg): (Source, ReceivedMessage)| match from {
-        Source::Session => m.on_message(&msg.channel, &msg.data),
-        Source::Acks => m.on_ack(&msg.data),
+    let history = RefCell::new(History::new(HISTORY));
+    let resent = RefCell::new(Resent::default());
+    let feed = |m: &mut Master<N>, (from, msg): (Source, ReceivedMessage)| -> Result<(), LcmError> {
+        match from {
+            Source::Session if msg.channel == SIM_NACK_CHANNEL => {
+                // Followers' requests for the master's own messages ("" ones are the master's).
+                if let Ok(n) = SimNack::decode(&msg.data) {
+                    if !n.channel.is_empty() {
+                        serve(
+                            &lcm,
+                            &history.borrow(),
+                            &n,
+                            m.host().node().name(),
+                            m.utime(),
+                            &mut resent.borrow_mut(),
+                        )?;
+                    }
+                }
+            }
+            Source::Session => m.on_message(&msg.channel, &msg.data),
+            Source::Acks => m.on_ack(&msg.data),
+        }
+        Ok(())
     };
     let wall0 = Instant::now();
     let result = (|| -> Result<(), LockstepError> {
@@ -319,7 +435,7 @@ pub fn run_master_host<N: Node>(
             warmup_lcm.publish(&w.channel, &w.data)?;
             let until = Instant::now() + Duration::from_millis(50);
             while let Some(x) = inbox.next(until.saturating_duration_since(Instant::now()))? {
-                feed(&mut m, x);
+                feed(&mut m, x)?;
             }
             if Instant::now() > deadline {
                 return Err(LockstepError::AckTimeout {
@@ -331,7 +447,7 @@ pub fn run_master_host<N: Node>(
         }
         // Let the barrier's stragglers (repeated clocks, late acks) arrive before counting starts.
         while let Some(x) = inbox.next(Duration::from_millis(30))? {
-            feed(&mut m, x);
+            feed(&mut m, x)?;
         }
         for _ in 0..opts.max_ticks {
             if stop.load(Ordering::Relaxed) || m.host().stop_requested() {
@@ -345,10 +461,32 @@ pub fn run_master_host<N: Node>(
                 }
             }
             publish_all(&lcm, &out)?;
+            let tick = m.tick();
+            let clock = out.last().expect("begin_tick ends with the clock").clone();
+            {
+                let mut h = history.borrow_mut();
+                for o in &out[..out.len() - 1] {
+                    h.record(tick, &o.channel, o.data.clone());
+                }
+            }
             let deadline = Instant::now() + opts.ack_timeout;
+            let mut asked = Instant::now();
             while !m.tick_complete() {
-                match inbox.next(deadline.saturating_duration_since(Instant::now()))? {
-                    Some(x) => feed(&mut m, x),
+                // Late acks: the clock (or an ack) was lost, so the clock goes again; every
+                // ack but messages missing: every follower re-sends what it published.
+                if asked.elapsed() >= REPAIR_AFTER {
+                    if !m.all_acked() {
+                        lcm.publish(&clock.channel, &clock.data)?;
+                        resent.borrow_mut().add(SIM_CLOCK_CHANNEL, 1);
+                    } else {
+                        lcm.publish(SIM_NACK_CHANNEL, &m.request_all_msg())?;
+                    }
+                    asked = Instant::now();
+                }
+                let slice = REPAIR_AFTER.min(deadline.saturating_duration_since(Instant::now()));
+                match inbox.next(slice)? {
+                    Some(x) => feed(&mut m, x)?,
+                    None if Instant::now() < deadline => {}
                     None if !m.all_acked() => {
                         return Err(LockstepError::AckTimeout {
                             tick: m.tick(),
@@ -371,11 +509,14 @@ pub fn run_master_host<N: Node>(
         Ok(())
     })();
     // Tell followers we are done, whatever happened.
+    // Repeated: on a lossy link one copy may not arrive.
     let e = m.end_clock();
-    for _ in 0..3 {
+    for _ in 0..5 {
         let _ = lcm.publish(&e.channel, &e.data);
+        std::thread::sleep(Duration::from_millis(5));
     }
     stop.store(true, Ordering::Relaxed);
+    resent.borrow().log(m.host().node().name());
     result.map(|()| m.host().stats())
 }
 

@@ -30,6 +30,7 @@ use nodes::lab::demonstrator::{summarize, TaskReport};
 use nodes::lab::registry::{self, LabNode};
 use nodes::lab::spec::{self, GoalChangeSpec, PushSpec, RunMode, SessionSpec};
 use nodes::lcm::Lcm;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
@@ -447,10 +448,13 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
         .map(task_report_from_json)
         .collect::<anyhow::Result<_>>()?;
     let wall = wall0.elapsed().as_secs_f64();
+    // What the lockstep re-sent over lossy links, from lcm-logger's log of the session URL.
+    let resent = if logger.is_some() { resent_counts(&log_path)? } else { BTreeMap::new() };
     let report = serde_json::json!({
         "seed": spec.seed,
         "mode": if realtime { "realtime" } else { "lockstep" },
         "tasks": reports.iter().map(summarize).collect::<Vec<_>>(),
+        "resent": resent,
         "wall_seconds": wall,
     });
     std::fs::write(out.join("report.json"), serde_json::to_string_pretty(&report)?)?;
@@ -467,6 +471,13 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
         log_path.display()
     );
     Ok(())
+}
+
+/// Messages re-sent per channel in the session logged at `log` (repairs' messages, repeated
+/// clocks under `SIM_CLOCK`; nodes::runtime::lockstep::repair).
+fn resent_counts(log: &Path) -> anyhow::Result<BTreeMap<String, u64>> {
+    let events = nodes::lcm::eventlog::EventLog::open(log)?.read_all()?;
+    Ok(nodes::runtime::lockstep::repair::session_stream(events).resent)
 }
 
 fn task_report_from_json(v: &serde_json::Value) -> anyhow::Result<TaskReport> {
@@ -551,6 +562,11 @@ fn report_md(r: &serde_json::Value, a: &SessionSpec) -> String {
             .collect::<Vec<_>>()
             .join(", ");
         s += &format!(", lcm-logger on {}.\n", a.logger_host());
+    }
+    if let Some(resent) = r["resent"].as_object().filter(|m| !m.is_empty()) {
+        s += "\nRe-sent over lossy links (messages per channel; SIM_CLOCK: repeated clocks): ";
+        s += &resent.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", ");
+        s += ".\n";
     }
     let fails: Vec<String> = r["tasks"]
         .as_array()

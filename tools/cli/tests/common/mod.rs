@@ -117,7 +117,10 @@ pub fn channels(out: &Path, log: &str) -> BTreeMap<String, Vec<Vec<u8>>> {
         d
     };
     let mut m: BTreeMap<String, Vec<Vec<u8>>> = BTreeMap::new();
-    for e in EventLog::open(out.join(log)).unwrap().read_all().unwrap() {
+    // The session's stream: each clock once, repairs folded into their channels, no requests
+    // (nodes::runtime::lockstep::repair).
+    let events = EventLog::open(out.join(log)).unwrap().read_all().unwrap();
+    for mut e in nodes::runtime::lockstep::repair::session_stream(events).events {
         // LCM's own traffic (its udpm self-test, the logger probe) is sent at times of each
         // process's own; the rule `cdsp log diff` uses keeps it out. Everything else counts,
         // the lockstep start-up included: its warm-up clocks travel on the ack URL.
@@ -128,6 +131,10 @@ pub fn channels(out: &Path, log: &str) -> BTreeMap<String, Vec<Vec<u8>>> {
                 nodes::runtime::lockstep::WARMUP_TICK,
                 "{log}: a warm-up clock on the session URL"
             );
+            // The clock's `lasts` hash the channels' last payloads, some of which name the run
+            // directory masked below: compare the clock without them.
+            let c = lcmtypes::cdsp::SimClock { lasts: vec![0; c.lasts.len()], ..c };
+            e.data = c.encode().unwrap();
         }
         if !(e.channel.starts_with("LCM_") || e.channel.starts_with("#!")) {
             m.entry(e.channel).or_default().push(mask(e.data));
