@@ -130,8 +130,13 @@ impl Placement {
     /// Removes the emulated hosts now (also done on drop) and says which still held processes.
     pub fn teardown(&mut self) {
         if let Some(t) = &mut self.topology {
-            for (ns, pids) in t.teardown() {
-                eprintln!("cdsp lab: {ns} removed while processes {pids:?} still ran in it");
+            // This process entered the driver's host (enter_namespace): not a leftover.
+            let me = std::process::id();
+            for (ns, mut pids) in t.teardown() {
+                pids.retain(|&p| p != me);
+                if !pids.is_empty() {
+                    eprintln!("cdsp lab: {ns} removed while processes {pids:?} still ran in it");
+                }
             }
         }
     }
