@@ -36,6 +36,8 @@ enum Command {
     /// Re-run one node on what it received in a session log and compare its outputs with the
     /// recorded ones (exit 0 identical, 1 diverged, 2 error).
     Replay(cmd::replay::ReplayArgs),
+    /// Run one node of a session spec on this machine (a multi-host lab's per-host command).
+    Node(cmd::node::NodeArgs),
     /// Watch an LCM udpm session live: channels, rates, lost messages, node health.
     Spy(cmd::spy::SpyArgs),
     /// LCM preflight: multicast route, TTL, receive buffers, self-test, other traffic, clocks.
@@ -65,6 +67,7 @@ fn main() -> anyhow::Result<()> {
         Command::Rollout(a) => cmd::train::run_rollout(a),
         Command::Robot(c) => cmd::robot::run(c),
         Command::Lab(a) => cmd::lab::run(a),
+        Command::Node(a) => cmd::node::run(a),
         Command::Spy(a) => cmd::spy::run(a),
         Command::Replay(a) => match cmd::replay::run(a) {
             Ok(true) => Ok(()),
