@@ -324,8 +324,8 @@ pub const QUEUE_MAX_BYTES: usize = 64 << 20;
 
 /// How a live node queues channel `name` ([`crate::runtime::receive`]): a stream latest-wins,
 /// the streams the driver obeys (commands) also dropped when older than
-/// [`COMMAND_MAX_AGE_US`]; a reliable channel (and any channel not in the registry) a FIFO of
-/// [`QUEUE_MAX`] messages and [`QUEUE_MAX_BYTES`].
+/// [`COMMAND_MAX_AGE_US`]; a reliable channel (and any channel not in the registry) a FIFO of the
+/// newest [`QUEUE_MAX`] messages within [`QUEUE_MAX_BYTES`].
 pub fn inbox_policy(name: &str) -> InboxPolicy {
     match find(name) {
         Some(c) if c.delivery == Delivery::Stream => {

@@ -4,8 +4,9 @@
 //! tick can carry and must never drop).
 //!
 //! The live inbox queues each channel by its [`InboxPolicy`]: a stream keeps only its newest
-//! message (latest-wins: an older one is superseded, counted), a queue keeps at most a number of
-//! messages and bytes (one more is dropped, counted; what is queued is never lost). The receive
+//! message (latest-wins: an older one is superseded, counted), a queue keeps the newest messages
+//! up to a number and a size (the oldest waiting one makes room, counted: a flood cannot lock
+//! out the next legitimate request; what a node has handled is never lost). The receive
 //! thread only moves messages into the inbox, so LCM's own queue stays short whatever arrives.
 //!
 //! ```
@@ -19,7 +20,7 @@
 //! let m = |ch: &str, b: u8| ReceivedMessage { channel: ch.into(), data: vec![b], recv_utime: 0 };
 //! for b in 0..5 { inbox.push(m("STATE", b)); inbox.push(m("REQ", b)); }
 //! let got: Vec<(String, u8)> = std::iter::from_fn(|| inbox.try_pop()).map(|m| (m.channel, m.data[0])).collect();
-//! assert_eq!(got, [("STATE".into(), 4), ("REQ".into(), 0), ("REQ".into(), 1)]);
+//! assert_eq!(got, [("STATE".into(), 4), ("REQ".into(), 3), ("REQ".into(), 4)]);
 //! let d = inbox.take_drops();
 //! assert_eq!((d.superseded, d.overflow), (4, 3));
 //! ```
@@ -42,7 +43,7 @@ pub enum InboxPolicy {
     /// than `max_age_us` when its turn comes is dropped as stale.
     Latest { max_age_us: Option<i64> },
     /// A FIFO of at most `max` messages and `max_bytes` bytes (requests, demonstrations,
-    /// models): a message beyond either is dropped; the queued ones are kept.
+    /// models): a message beyond either pushes out the oldest waiting one.
     Queue { max: usize, max_bytes: usize },
 }
 
@@ -59,22 +60,23 @@ pub fn default_policy(_channel: &str) -> InboxPolicy {
 pub struct Drops {
     /// Stream messages replaced by a newer one before their turn.
     pub superseded: u64,
-    /// Queue messages refused because their channel's queue was full.
+    /// Queue messages pushed out (oldest first) because their channel's queue was full.
     pub overflow: u64,
 }
 
 enum Slot {
     /// The newest message of a latest-wins channel (kept in `latest`).
     Latest(String),
-    Message(ReceivedMessage),
+    /// One message of a queue channel (the oldest waiting in `queues`).
+    Queued(String),
 }
 
 #[derive(Default)]
 struct State {
     order: VecDeque<Slot>,
     latest: HashMap<String, ReceivedMessage>,
-    /// Messages and bytes queued per queue channel.
-    queued: HashMap<String, (usize, usize)>,
+    /// The waiting messages of each queue channel and their bytes.
+    queues: HashMap<String, (VecDeque<ReceivedMessage>, usize)>,
     drops: Drops,
 }
 
@@ -113,13 +115,23 @@ impl Inbox {
                 }
             }
             InboxPolicy::Queue { max, max_bytes } => {
-                let (n, bytes) = s.queued.get(&m.channel).copied().unwrap_or_default();
-                if n >= max || bytes + m.data.len() > max_bytes {
+                if m.data.len() > max_bytes {
                     s.drops.overflow += 1;
                     return;
                 }
-                s.queued.insert(m.channel.clone(), (n + 1, bytes + m.data.len()));
-                s.order.push_back(Slot::Message(m));
+                let ch = m.channel.clone();
+                let State { queues, drops, order, .. } = &mut *s;
+                let (q, bytes) = queues.entry(ch.clone()).or_default();
+                // Full: the oldest waiting message makes room (a flood must not lock out the
+                // next legitimate message); its slot in `order` is skipped when it comes up.
+                while !q.is_empty() && (q.len() >= max || *bytes + m.data.len() > max_bytes) {
+                    let old = q.pop_front().expect("not empty");
+                    *bytes -= old.data.len();
+                    drops.overflow += 1;
+                }
+                *bytes += m.data.len();
+                q.push_back(m);
+                order.push_back(Slot::Queued(ch));
             }
         }
         drop(s);
@@ -127,16 +139,20 @@ impl Inbox {
     }
 
     fn pop_locked(s: &mut State) -> Option<ReceivedMessage> {
-        match s.order.pop_front()? {
-            Slot::Latest(ch) => s.latest.remove(&ch),
-            Slot::Message(m) => {
-                if let Some(q) = s.queued.get_mut(&m.channel) {
-                    q.0 -= 1;
-                    q.1 -= m.data.len();
-                }
-                Some(m)
+        while let Some(slot) = s.order.pop_front() {
+            let m = match slot {
+                Slot::Latest(ch) => s.latest.remove(&ch),
+                Slot::Queued(ch) => s.queues.get_mut(&ch).and_then(|(q, bytes)| {
+                    let m = q.pop_front()?;
+                    *bytes -= m.data.len();
+                    Some(m)
+                }),
+            };
+            if m.is_some() {
+                return m;
             }
         }
+        None
     }
 
     /// The oldest waiting message, if any.
