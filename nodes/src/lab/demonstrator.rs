@@ -570,9 +570,17 @@ impl Node for Demonstrator {
             DemonstratorInput::EndpointState(m) => {
                 self.pose = Some(Pose::from_slices(&m.position, &m.orientation)?);
             }
-            DemonstratorInput::TrainStatus(s) => self.train_status = Some(s),
+            // Only the answers to its own requests: a status of someone else's request (anyone on
+            // the group may ask) must not replace the one it waits for.
+            DemonstratorInput::TrainStatus(s) => {
+                if self.steps.front().is_some_and(
+                    |st| matches!(st, Step::Train { task, .. } if s.request_id == *task as i64 + 1),
+                ) {
+                    self.train_status = Some(s);
+                }
+            }
             DemonstratorInput::PlanStatus(s) => {
-                if s.state != cdsp::PlanStatus::RUNNING {
+                if s.state != cdsp::PlanStatus::RUNNING && s.plan_id == self.next_plan_id {
                     self.plan_status = Some(s);
                 }
             }
