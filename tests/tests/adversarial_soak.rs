@@ -82,19 +82,36 @@ fn hostile(rng: &mut impl Rng) -> (&'static str, Vec<u8>) {
     }
 }
 
+/// Stops the lab's nodes, then the lab, when the test ends early (a failed assertion): killing
+/// `cdsp lab` alone would leave its nodes running on the port.
+struct LabGuard(std::process::Child);
+
+impl Drop for LabGuard {
+    fn drop(&mut self) {
+        if let Ok(None) = self.0.try_wait() {
+            for (pid, _) in children(self.0.id()) {
+                let _ = std::process::Command::new("kill").arg(pid.to_string()).status();
+            }
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}
+
 #[test]
 fn the_realtime_lab_succeeds_beside_hostile_traffic() {
     let port = 7921;
     let url = udpm_url(port);
     let root = tempfile::tempdir().unwrap();
     let out = root.path().join("lab");
-    let mut lab = std::process::Command::new(workspace_bin("cdsp"))
+    let lab = std::process::Command::new(workspace_bin("cdsp"))
         .args(["lab", "--realtime", "--tasks", "wire-insertion", "--demos", "2", "--trials", "2"])
         .args(["--port", &port.to_string(), "--out", out.to_str().unwrap()])
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
+    let mut lab = LabGuard(lab);
     let stop = Arc::new(AtomicBool::new(false));
     let sent = Arc::new(AtomicU64::new(0));
     let attacker = {
@@ -116,10 +133,10 @@ fn the_realtime_lab_succeeds_beside_hostile_traffic() {
     // RSS of every node 8 s in and at the end of the session.
     std::thread::sleep(Duration::from_secs(8));
     let early: Vec<(u32, String, u64)> =
-        children(lab.id()).into_iter().map(|(p, n)| (p, n.clone(), rss_kb(p))).collect();
+        children(lab.0.id()).into_iter().map(|(p, n)| (p, n.clone(), rss_kb(p))).collect();
     let mut late = early.clone();
     let status = loop {
-        if let Some(s) = lab.try_wait().unwrap() {
+        if let Some(s) = lab.0.try_wait().unwrap() {
             break s;
         }
         for l in late.iter_mut() {

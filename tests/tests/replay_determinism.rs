@@ -79,6 +79,7 @@ fn live_record_then_replay_is_byte_identical_twice() {
         run_for: Some(Duration::from_millis(600)),
         record_inputs: Some(inputs.clone()),
         record_outputs: Some(outputs.clone()),
+        ..LiveOptions::default()
     };
     let publisher = std::thread::spawn(move || {
         let lcm = Lcm::new(&url).unwrap();
