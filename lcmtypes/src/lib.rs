@@ -145,6 +145,8 @@ mod tests {
             PoseModel,
             SimAck,
             SimClock,
+            SimNack,
+            SimRepair,
             TeachGuide,
             TrainRequest,
             TrainStatus,

@@ -81,6 +81,9 @@ impl Probe {
     }
 }
 
+/// The wrist roll joint.
+const W2: usize = 6;
+
 fn joint_command(q: &[f64]) -> cdsp::JointCommand {
     cdsp::JointCommand {
         utime: 0,
@@ -107,7 +110,7 @@ fn count(status: &str, label: &str) -> u64 {
 fn the_driver_holds_on_e_stop_whatever_arrives_until_reset() {
     let probe = Probe::new();
     let child = Command::new(env!("CARGO_BIN_EXE_baxter_driver"))
-        .args(["--lcm-url", URL, "--heartbeat-ms", "100"])
+        .args(["--lcm-url", URL, "--heartbeat-ms", "100", "--test-channels"])
         .stdout(Stdio::null())
         .stderr(Stdio::inherit())
         .spawn()
@@ -120,12 +123,13 @@ fn the_driver_holds_on_e_stop_whatever_arrives_until_reset() {
     assert!(!first.is_empty(), "no JOINT_STATE from the driver within 10 s");
     let q0 = first.last().unwrap().position.clone();
 
-    // Moving: a joint command 1 rad away on the shoulder (0.75 rad/s at speed ratio 0.5).
+    // Moving: a joint command 3 rad away on the wrist roll (it turns the gripper in place, so the
+    // command stays in the driver's workspace box).
     let mut far = q0.clone();
-    far[0] += 1.0;
+    far[W2] += 3.0;
     probe.pump(Duration::from_millis(500), |p| p.publish(reg::JOINT_COMMAND.name(), &joint_command(&far)));
     let moving = probe.take_states();
-    let v = moving.last().unwrap().velocity[0];
+    let v = moving.last().unwrap().velocity[W2];
     assert!(v > 0.3, "the shoulder is not moving before the stop: {v} rad/s");
 
     // E_STOP, then 1.5 s of joint, pose and teaching commands: all ignored.
@@ -168,7 +172,7 @@ fn the_driver_holds_on_e_stop_whatever_arrives_until_reset() {
         let d = s.position.iter().zip(&held).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
         assert!(d < 1e-9, "the arm moved {d} rad while stopped");
     }
-    assert!((held[0] - q0[0]).abs() < 0.9, "the arm went on to the command: s0 = {}", held[0]);
+    assert!(far[W2] - held[W2] > 0.5, "the arm went on to the command: w2 = {}", held[W2]);
     let status = probe.last_status();
     assert!(status.starts_with("E_STOP engaged"), "{status}");
     assert!(count(&status, "ignored while stopped") > 100, "{status}");
@@ -181,10 +185,10 @@ fn the_driver_holds_on_e_stop_whatever_arrives_until_reset() {
     let last = after.last().unwrap();
     assert_eq!(last.mode, cdsp::JointState::POSITION, "not following commands after the reset");
     assert!(
-        last.position[0] > held[0] + 0.2,
+        last.position[W2] > held[W2] + 0.2,
         "the arm did not move after the reset: {} -> {}",
-        held[0],
-        last.position[0]
+        held[W2],
+        last.position[W2]
     );
     probe.pump(Duration::from_millis(300), |_| {});
     let status = probe.last_status();

@@ -398,10 +398,13 @@ fn a_slice_reads_back_as_the_selection_with_the_models_carried_over() {
     assert!(cdsp(&["log", "slice", p(&a), p(&full), "--trial", "1"]).status.success());
     let got = cat_lines(&[p(&full)]);
     let (_, first, _) = trial_window(&f.events, 1);
-    let models = f.events[..first].iter().filter(|e| e.channel == "POSE_MODEL").count();
-    assert_eq!(models, 1);
+    // Carried over: the models and what was said once at start (every node's configuration).
+    let carried = |c: &str| c == "POSE_MODEL" || c.starts_with("CONFIG_") || c == "CDSP_TYPE_CATALOG";
+    let models = f.events[..first].iter().filter(|e| carried(&e.channel)).count();
+    assert_eq!(f.events[..first].iter().filter(|e| e.channel == "POSE_MODEL").count(), 1);
     assert_eq!(got.len(), want.len() + models);
-    assert_eq!(got[0]["channel"], "POSE_MODEL");
+    assert!(got[..models].iter().any(|e| e["channel"] == "POSE_MODEL"));
+    assert!(got[..models].iter().all(|e| carried(e["channel"].as_str().unwrap())));
     assert_eq!(got[models..], want[..]);
     // Time windows and channels slice the same way; a slice diffs identical with its selection.
     let sel = ["--sim-time", "--from", "1.5", "--to", "4", "--channel", "POSE_COMMAND|ENDPOINT_STATE"];
@@ -411,7 +414,10 @@ fn a_slice_reads_back_as_the_selection_with_the_models_carried_over() {
     assert!(cdsp(&args).status.success());
     let mut cat = vec![p(&a)];
     cat.extend_from_slice(&sel);
-    assert_eq!(cat_lines(&[p(&w)]), cat_lines(&cat));
+    // The configurations said at start are carried over too (cdsp replay needs them).
+    let sliced: Vec<Value> =
+        cat_lines(&[p(&w)]).into_iter().filter(|e| !carried(e["channel"].as_str().unwrap())).collect();
+    assert_eq!(sliced, cat_lines(&cat));
     assert_eq!(diff_json(&[p(&w), p(&w)]).0, 0);
     // The slice may not overwrite its input.
     let out = cdsp(&["log", "slice", p(&a), p(&a)]);

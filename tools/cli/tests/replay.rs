@@ -89,7 +89,8 @@ fn every_node_replays_the_fixture_identically() {
         }
         let wrote = r["persisted"].as_array().unwrap().len();
         match node {
-            "trainer" => assert_eq!(wrote, 1, "the model"),
+            // The model, and the demonstrations it keeps on disk until it trains.
+            "trainer" => assert!(wrote > 1, "the model and the demonstrations"),
             "demo_logger" => assert!(wrote >= 2, "the demonstrations"),
             "demonstrator" => assert_eq!(wrote, 1, "trials.json"),
             _ => assert_eq!(wrote, 0),

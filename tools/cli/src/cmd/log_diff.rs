@@ -7,8 +7,8 @@
 //! $ cdsp log diff a.lcmlog b.lcmlog --channel 'POSE_.*' --json
 //! ```
 //!
-//! Both logs are read at once, one event of each in turn, so memory holds only the messages of
-//! one log still waiting for their partner in the other (little when the logs are alike).
+//! Each log is read whole (a lockstep session is folded into its session stream first, unless
+//! `--raw`), so memory holds both logs.
 
 use super::log_read::LogReader;
 use super::logdiff::{DiffOptions, DiffReport, Differ, Difference, Excluded, FieldPath, Side};
@@ -43,6 +43,12 @@ pub struct DiffArgs {
     /// Compare what can be read of damaged logs (the skipped byte ranges go to stderr).
     #[arg(long)]
     pub lenient: bool,
+    /// Compare the logs as recorded. By default a lockstep session is compared as its session
+    /// stream: each clock tick once (the master repeats a clock whose acks are late), no
+    /// requests for lost messages, re-sent messages folded into their channels
+    /// (`nodes::runtime::lockstep::session_stream`).
+    #[arg(long)]
+    pub raw: bool,
 }
 
 impl DiffArgs {
@@ -64,27 +70,24 @@ impl DiffArgs {
     }
 }
 
-/// Reads both logs and compares them.
-pub fn diff_files(a: &Path, b: &Path, opts: DiffOptions, lenient: bool) -> anyhow::Result<DiffReport> {
-    // Per log: its reader, its side, how many events it gave, whether it ended.
-    let mut logs = [
-        (LogReader::open(a, lenient)?, Side::A, 0u64, false),
-        (LogReader::open(b, lenient)?, Side::B, 0, false),
-    ];
+/// Reads both logs and compares them; `raw`: as recorded, else as session streams.
+pub fn diff_files(
+    a: &Path,
+    b: &Path,
+    opts: DiffOptions,
+    lenient: bool,
+    raw: bool,
+) -> anyhow::Result<DiffReport> {
     let mut d = Differ::new(opts);
-    while logs.iter().any(|l| !l.3) {
-        for (r, side, n, done) in logs.iter_mut().filter(|l| !l.3) {
-            match r.next_event()? {
-                Some((_, e)) => {
-                    d.push(*side, *n, e);
-                    *n += 1;
-                }
-                None => *done = true,
-            }
-        }
-    }
-    for (r, ..) in &logs {
+    for (path, side) in [(a, Side::A), (b, Side::B)] {
+        let mut r = LogReader::open(path, lenient)?;
+        let events: Vec<_> = r.read_all()?.into_iter().map(|(_, e)| e).collect();
         super::log_filter::warn_damage(r.path(), r.damage());
+        let events =
+            if raw { events } else { nodes::runtime::lockstep::repair::session_stream(events).events };
+        for (i, e) in events.into_iter().enumerate() {
+            d.push(side, i as u64, e);
+        }
     }
     Ok(d.finish())
 }
@@ -92,7 +95,7 @@ pub fn diff_files(a: &Path, b: &Path, opts: DiffOptions, lenient: bool) -> anyho
 /// Runs the command; exits 1 itself when the logs differ (errors return, for exit status 2).
 pub fn run(args: DiffArgs) -> anyhow::Result<()> {
     let opts = args.options()?;
-    let report = diff_files(&args.a, &args.b, opts, args.lenient)?;
+    let report = diff_files(&args.a, &args.b, opts, args.lenient, args.raw)?;
     let text = if args.json {
         format!("{}\n", report_json(&report, &args.a, &args.b))
     } else {

@@ -208,6 +208,15 @@ fn replay(a: &ReplayArgs) -> anyhow::Result<Outcome> {
     let mut reader = LogReader::open(path, a.lenient)?;
     let events = reader.read_all()?;
     super::log_filter::warn_damage(path, reader.damage());
+    // A lockstep log as its session stream: each clock once, re-sent messages folded into their
+    // channels (what a follower that lost them got by repair), requests dropped.
+    let events: Vec<(u64, LogEvent)> =
+        nodes::runtime::lockstep::repair::session_stream(events.into_iter().map(|(_, e)| e).collect())
+            .events
+            .into_iter()
+            .enumerate()
+            .map(|(i, e)| (i as u64, e))
+            .collect();
     if events.is_empty() {
         bail!("{}: the log has no events", path.display());
     }
