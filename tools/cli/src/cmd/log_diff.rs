@@ -27,13 +27,8 @@ pub struct DiffArgs {
     /// Compare only channels whose whole name matches this regular expression (repeatable).
     #[arg(long, value_name = "REGEX")]
     pub channel: Vec<String>,
-    /// Numbers within this absolute distance of each other are equal.
-    #[arg(long, value_name = "X", default_value_t = 0.0)]
-    pub tolerance: f64,
-    /// Do not compare this field (repeatable): `utime`, `certificate`, `position[2]`,
-    /// `joint_angles[*][0]`; a path covers everything under it.
-    #[arg(long = "ignore-field", value_name = "PATH")]
-    pub ignore_field: Vec<String>,
+    #[command(flatten)]
+    pub fields: FieldFlags,
     /// Compare LCM's own channels too (`LCM_*`, `#!*`: udpm's self-test and the like).
     #[arg(long)]
     pub all_channels: bool,
@@ -51,8 +46,21 @@ pub struct DiffArgs {
     pub raw: bool,
 }
 
-impl DiffArgs {
-    fn options(&self) -> anyhow::Result<DiffOptions> {
+/// How messages are compared field by field (`cdsp log diff`, `cdsp replay`).
+#[derive(clap::Args, Debug, Default)]
+pub struct FieldFlags {
+    /// Numbers within this absolute distance of each other are equal.
+    #[arg(long, value_name = "X", default_value_t = 0.0)]
+    pub tolerance: f64,
+    /// Do not compare this field (repeatable): `utime`, `certificate`, `position[2]`,
+    /// `joint_angles[*][0]`; a path covers everything under it.
+    #[arg(long = "ignore-field", value_name = "PATH")]
+    pub ignore_field: Vec<String>,
+}
+
+impl FieldFlags {
+    /// The comparison options these flags give, every channel compared but LCM's own.
+    pub fn options(&self) -> anyhow::Result<DiffOptions> {
         if !(self.tolerance.is_finite() && self.tolerance >= 0.0) {
             anyhow::bail!("--tolerance {} must be a finite number ≥ 0", self.tolerance);
         }
@@ -61,11 +69,16 @@ impl DiffArgs {
             .iter()
             .map(|p| FieldPath::parse(p).map_err(|e| anyhow::anyhow!("--ignore-field: {e}")))
             .collect::<anyhow::Result<_>>()?;
+        Ok(DiffOptions { tolerance: self.tolerance, ignore, ..DiffOptions::default() })
+    }
+}
+
+impl DiffArgs {
+    fn options(&self) -> anyhow::Result<DiffOptions> {
         Ok(DiffOptions {
-            tolerance: self.tolerance,
-            ignore,
             channels: super::log_filter::ChannelFilter::new(&self.channel)?,
             all_channels: self.all_channels,
+            ..self.fields.options()?
         })
     }
 }

@@ -21,7 +21,7 @@
 
 use super::log_filter::ChannelFilter;
 use super::log_read::LogReader;
-use super::logdiff::{DiffOptions, Differ, Difference, FieldPath, Side};
+use super::logdiff::{Differ, Difference, Side};
 use anyhow::{bail, Context as _};
 use lcmtypes::{cdsp, LcmMessage};
 use nodes::lab::registry::{self as reg, LabNode};
@@ -69,13 +69,10 @@ pub struct ReplayArgs {
     /// Compare only the outputs on channels whose whole name matches (repeatable).
     #[arg(long, value_name = "REGEX")]
     pub channel: Vec<String>,
-    /// Numbers within this absolute distance are equal (as `cdsp log diff --tolerance`).
-    #[arg(long, value_name = "X", default_value_t = 0.0)]
-    pub tolerance: f64,
-    /// Do not compare this field (repeatable; as `cdsp log diff --ignore-field`): for a live
-    /// log, `utime` (the logger's receive times are not the node's).
-    #[arg(long = "ignore-field", value_name = "PATH")]
-    pub ignore_field: Vec<String>,
+    /// Field comparison (as for `cdsp log diff`); for a live log, `--ignore-field utime` (the
+    /// logger's receive times are not the node's).
+    #[command(flatten)]
+    pub fields: super::log_diff::FieldFlags,
     /// Replay what can be read of a damaged log (the skipped byte ranges go to stderr).
     #[arg(long)]
     pub lenient: bool,
@@ -156,20 +153,6 @@ struct Run {
     opts: TraceOptions,
 }
 
-/// The channels the node subscribes to.
-struct Subscriptions;
-
-impl NodeVisitor for Subscriptions {
-    type Output = Vec<String>;
-    fn visit<N: Node>(self, host: NodeHost<N>) -> Vec<String> {
-        host.node().subscriptions()
-    }
-}
-
-fn subs_of(setup: &NodeSetup) -> anyhow::Result<Vec<String>> {
-    Ok(setup.build(Subscriptions)?)
-}
-
 impl NodeVisitor for Run {
     type Output = (TracedRun, Vec<String>);
     fn visit<N: Node>(self, host: NodeHost<N>) -> Self::Output {
@@ -192,15 +175,7 @@ fn replay(a: &ReplayArgs) -> anyhow::Result<Outcome> {
         bail!("--model: only the pose_generator drives with models (this is {})", node.name());
     }
     let filter = ChannelFilter::new(&a.channel)?;
-    if !(a.tolerance.is_finite() && a.tolerance >= 0.0) {
-        bail!("--tolerance {} must be a finite number ≥ 0", a.tolerance);
-    }
-    let ignore = a
-        .ignore_field
-        .iter()
-        .map(|p| FieldPath::parse(p).map_err(|e| anyhow::anyhow!("--ignore-field: {e}")))
-        .collect::<anyhow::Result<Vec<_>>>()?;
-    let diff_opts = DiffOptions { tolerance: a.tolerance, ignore, ..DiffOptions::default() };
+    let diff_opts = a.fields.options()?;
     if let Some(u) = a.until {
         anyhow::ensure!(u.is_finite(), "--until {u}: not a finite time");
     }
@@ -286,7 +261,7 @@ fn replay(a: &ReplayArgs) -> anyhow::Result<Outcome> {
     // tick rather than in its batch.
     let first_clock_pos =
         events.iter().find(|(_, e)| sim_tick(e).is_some_and(|c| c.tick >= 0)).map(|(p, _)| *p);
-    let node_subs: BTreeSet<String> = subs_of(&setup)?.into_iter().collect();
+    let node_subs: BTreeSet<String> = reg::subscriptions_of(node).into_iter().collect();
     let mut inputs_events = Vec::with_capacity(events.len());
     let mut prelude = Vec::new();
     let mut recorded: Vec<(u64, LogEvent)> = Vec::new();
