@@ -281,7 +281,13 @@ impl Demonstrator {
             for j in 0..self.cfg.trials {
                 let (start, q) =
                     self.reachable(ctx, &task.start, (task.start_spread.0 * 1.5, task.start_spread.1 * 1.5));
-                let (target, _) = self.reachable(ctx, &task.goal, task.target_spread);
+                let (target, q_target) = self.reachable(ctx, &task.goal, task.target_spread);
+                // The arm is put at the start on the IK branch of the target: the joint-space move
+                // (arm stopped) is the one place a branch may be chosen, and a start solved from
+                // the neutral pose can lie on a branch where the target is out of reach (the
+                // driver then, rightly, never swings over to it). Solved from the target's
+                // solution, the start lies on the target's branch.
+                let q = self.ik(&start, Some(&q_target)).unwrap_or(q);
                 self.steps.push_back(Step::MoveTo { target: q, deadline: far, started: false });
                 self.steps.push_back(Step::Trial {
                     task: ti,

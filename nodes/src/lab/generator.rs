@@ -2,11 +2,17 @@
 //!
 //! Holds the latest verified `POSE_MODEL` per task (the model JSON is re-checked: format, content
 //! hash, certificates). On `PLAN_REQUEST` (task, arm, goal pose, optional start) it starts a plan
-//! that replaces any running one; on every `ENDPOINT_STATE` it integrates the learned dynamics
-//! closed-loop from the *measured* pose (Algorithm 1 steps 10–13: position translated to the goal
-//! frame, orientation through `e = log(q_g ⊗ q̄)` with the generator's own ω state) over a short
-//! look-ahead and streams the result as `POSE_COMMAND`. So a pushed arm continues from where it
-//! is, and a new goal mid-motion is followed smoothly. `PLAN_STATUS` reports CONVERGED with the
+//! that replaces any running one. The plan holds a *reference pose* and the generator's ω state,
+//! started from the measured pose: on every `ENDPOINT_STATE` it integrates the learned dynamics
+//! from the reference by the state period (Algorithm 1 steps 10–13: position translated to the
+//! goal frame, orientation through `e = log(q_g ⊗ q̄)`), then a short look-ahead further, and
+//! streams that as `POSE_COMMAND`. The arm's servo lag therefore never feeds back into the
+//! dynamics: a learned field can be steep where its gating switches between components (gains of
+//! 100/s and more, certified all the same), and closing the loop through 50 ms of lag there made
+//! the arm circle the goal for the whole trial. When the measured pose is farther than
+//! `resync` from the reference (a push, an arm held out of reach) the reference restarts from the
+//! measured pose, so a pushed arm continues from where it is; a new goal mid-motion keeps the
+//! reference and ω and is followed smoothly. `PLAN_STATUS` reports CONVERGED with the
 //! final errors, or FAILED and why (no model for the task, bad goal, timeout); RUNNING is meant
 //! at 2 Hz but never sent (see `on_endpoint`).
 
@@ -41,6 +47,12 @@ pub struct GeneratorConfig {
     /// Largest step between the measured pose and a command (m, rad): keeps the driver in
     /// tracking IK and the motion smooth.
     pub max_step: (f64, f64),
+    /// The reference restarts from the measured pose when they are farther apart than this
+    /// (m, rad): what a push does, never what tracking lag does.
+    pub resync: (f64, f64),
+    /// Largest integration step of the reference (s): small against the fastest time constant of
+    /// a learned field (its steep switching regions).
+    pub reference_step_s: f64,
 }
 
 impl Default for GeneratorConfig {
@@ -53,6 +65,8 @@ impl Default for GeneratorConfig {
             settle_count: 20,
             timeout_s: 40.0,
             max_step: (0.04, 0.4),
+            resync: (0.03, 0.2),
+            reference_step_s: 0.002,
         }
     }
 }
@@ -64,6 +78,8 @@ struct Plan {
     goal_q: Quat,
     start: Option<(Vector3<f64>, Quat)>,
     omega: Vector3<f64>,
+    /// The reference pose the dynamics are integrated from; `None` until the first state.
+    reference: Option<(Vector3<f64>, Quat)>,
     t0: Option<i64>,
     last_t: Option<i64>,
     settled: u32,
@@ -179,7 +195,8 @@ impl PoseGenerator {
             None
         };
         // A new goal mid-motion keeps the current angular velocity: the motion stays smooth.
-        let omega = self.plan.as_ref().map_or(Vector3::zeros(), |p| p.omega);
+        let (omega, reference) =
+            self.plan.as_ref().map_or((Vector3::zeros(), None), |p| (p.omega, p.reference));
         self.plan = Some(Plan {
             id: r.plan_id,
             task: r.task,
@@ -187,6 +204,7 @@ impl PoseGenerator {
             goal_q: Quat::from_nalgebra(&goal_q),
             start,
             omega,
+            reference,
             t0: None,
             last_t: None,
             settled: 0,
@@ -205,16 +223,25 @@ impl PoseGenerator {
             .get(&plan.task)
             .ok_or_else(|| NodeError::rejected(format!("plan {}", plan.id), "its model disappeared"))?;
         let now = ctx.now();
-        let mut x = vec3("measured position", &es.position)?;
+        let x = vec3("measured position", &es.position)?;
         let mut q = Quat::from_nalgebra(&quat("measured orientation", &es.orientation)?);
-        if let Some((p, sq)) = plan.start.take() {
-            x = p;
-            q = sq;
-        }
-        // q and -q are one rotation: put the measurement on the goal's hemisphere so the error
-        // log takes the short way.
         if q.dot(&plan.goal_q) < 0.0 {
             q = q.scale(-1.0);
+        }
+        // The reference: the plan's start if it gave one, else where the arm is; restarted from
+        // the arm when the two are farther apart than `resync`.
+        let (mut xr, mut qr) = match (plan.start.take(), plan.reference) {
+            (Some(start), _) => start,
+            (None, Some((xr, qr)))
+                if (xr - x).norm() <= self.cfg.resync.0
+                    && lq::angle_between(&qr, &q) <= self.cfg.resync.1 =>
+            {
+                (xr, qr)
+            }
+            (None, _) => (x, q),
+        };
+        if qr.dot(&plan.goal_q) < 0.0 {
+            qr = qr.scale(-1.0);
         }
         let t0 = *plan.t0.get_or_insert(now);
         let dt_state = plan.last_t.map_or(0.01, |t| ((now - t) as f64 * 1e-6).clamp(1e-4, 0.1));
@@ -255,20 +282,27 @@ impl PoseGenerator {
             let v = model.position.velocity(&[p.x + shift.x, p.y + shift.y, p.z + shift.z]);
             Vector3::new(v[0], v[1], v[2])
         };
-        // The generator's ω state advances by the state period; then both integrate over the
-        // look-ahead from the measured pose (RK4 for x, exact exponential map for q).
-        plan.omega += model.orientation.omega_dot(&plan.omega, &lq::error(&plan.goal_q, &q)) * dt_state;
+        // RK4 for x, the exact exponential map for q, explicit Euler for ω, on one sub-step `h`.
+        let step = |x: &mut Vector3<f64>, q: &mut Quat, w: &mut Vector3<f64>, h: f64| {
+            let k1 = f(x);
+            let k2 = f(&(*x + k1 * (0.5 * h)));
+            let k3 = f(&(*x + k2 * (0.5 * h)));
+            let k4 = f(&(*x + k3 * h));
+            *x += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
+            let wd = model.orientation.omega_dot(w, &lq::error(&plan.goal_q, q));
+            *q = lq::step(q, w, h);
+            *w += wd * h;
+        };
+        // The reference advances by the state period, then the command looks ahead of it.
+        let n = (dt_state / self.cfg.reference_step_s).ceil().max(1.0);
+        for _ in 0..n as usize {
+            step(&mut xr, &mut qr, &mut plan.omega, dt_state / n);
+        }
+        plan.reference = Some((xr, qr));
         let h = self.cfg.horizon_s / self.cfg.substeps as f64;
-        let (mut xc, mut qc, mut w) = (x, q, plan.omega);
+        let (mut xc, mut qc, mut w) = (xr, qr, plan.omega);
         for _ in 0..self.cfg.substeps {
-            let k1 = f(&xc);
-            let k2 = f(&(xc + k1 * (0.5 * h)));
-            let k3 = f(&(xc + k2 * (0.5 * h)));
-            let k4 = f(&(xc + k3 * h));
-            xc += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
-            let wd = model.orientation.omega_dot(&w, &lq::error(&plan.goal_q, &qc));
-            qc = lq::step(&qc, &w, h);
-            w += wd * h;
+            step(&mut xc, &mut qc, &mut w, h);
         }
         // Bound the step (the dynamics are fast far from the data; the arm is not).
         let d = xc - x;
@@ -281,7 +315,7 @@ impl PoseGenerator {
             qc = lq::exp(&(e * (self.cfg.max_step.1 / ang))) * q;
         }
         let qn = qc.normalized().unwrap_or(q);
-        let v = f(&x);
+        let v = f(&xr);
         let cmd = cdsp::PoseCommand {
             utime: now,
             source_utime: es.utime,

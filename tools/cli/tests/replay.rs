@@ -159,7 +159,9 @@ fn an_edited_input_moves_the_divergence_to_the_first_output_after_it() {
     // A state during the trial, when the generator is driving (the last ~1000 states).
     let states = events(&fixture_log()).into_iter().filter(|e| e.channel == "ENDPOINT_STATE").count();
     let index = states - 300;
-    let (log, _) = edited(dir.path(), "ENDPOINT_STATE", index, 1e-3);
+    // 5 cm: the generator integrates its own reference pose and restarts it from the measured
+    // one only beyond `resync` (3 cm); a smaller edit changes nothing it publishes.
+    let (log, _) = edited(dir.path(), "ENDPOINT_STATE", index, 0.05);
     let (code, r) = replay(&log, "pose_generator", &[]);
     assert_eq!(code, 1, "{r}");
     let d = &r["first_divergence"];
