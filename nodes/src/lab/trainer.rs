@@ -340,7 +340,7 @@ impl Trainer {
         }
     }
 
-    fn train(&self, ctx: &mut Context<'_>, req: &cdsp::TrainRequest) -> Result<PoseModel, NodeError> {
+    fn train(&self, ctx: &mut Context<'_>, req: &cdsp::TrainRequest) -> Result<(PoseModel, String), NodeError> {
         let task = || format!("task {:?}", req.task);
         let chosen = self.chosen(ctx, req)?;
         let demos: Vec<PoseDemo> = chosen
@@ -356,17 +356,49 @@ impl Trainer {
                     .collect(),
             })
             .collect();
-        let fit = learner::pose::train(&demos, &Self::options(req))?;
-        for w in &fit.warnings {
-            tracing::warn!(task = req.task, "{w}");
+        // The position model must settle as well as be certified: up the ladder of γ_p until it
+        // does (the first rung is the learner's default, so a model that settles is unchanged).
+        let base = Self::options(req);
+        let mut last = None;
+        for (rung, scale) in POSITION_GAMMA_LADDER.iter().enumerate() {
+            let mut opts = base.clone();
+            opts.position.gamma = base.position.gamma * scale;
+            let fit = learner::pose::train(&demos, &opts)?;
+            for w in &fit.warnings {
+                tracing::warn!(task = req.task, "{w}");
+            }
+            if !fit.model.certified() {
+                return Err(NodeError::rejected(
+                    format!("the trained model of {}", task()),
+                    "failed its certificate; not publishing it",
+                ));
+            }
+            let slowest = position_settling_s(&fit.model, &demos);
+            if slowest.is_some_and(|t| t <= POSITION_SETTLING_S) {
+                let raised = if rung == 0 {
+                    String::new()
+                } else {
+                    format!(", γ_p raised to {} × the default", scale)
+                };
+                let note = format!(
+                    "position within 1 mm of the goal in {:.2} s from every demonstration's start and 1.5× as far (required {} s{raised})",
+                    slowest.unwrap_or(f64::NAN),
+                    POSITION_SETTLING_S
+                );
+                return Ok((fit.model, note));
+            }
+            last = Some(slowest);
         }
-        if !fit.model.certified() {
-            return Err(NodeError::rejected(
-                format!("the trained model of {}", task()),
-                "failed its certificate; not publishing it",
-            ));
-        }
-        Ok(fit.model)
+        let found = match last.flatten() {
+            Some(t) => format!("{t:.1} s at the largest γ_p tried"),
+            None => format!("not within {} s even at the largest γ_p tried", POSITION_SETTLING_LIMIT_S),
+        };
+        Err(NodeError::rejected(
+            format!("the trained model of {}", task()),
+            format!(
+                "its position does not come within 1 mm of the goal in {POSITION_SETTLING_S} s from the demonstrations' starts ({found}); record demonstrations that start closer to where trials start"
+            ),
+        ))
     }
 
     /// The learner settings for a request.
@@ -474,10 +506,10 @@ impl Node for Trainer {
         }
         let Some(Queued { req, waiters }) = self.queue.pop_front() else { return Ok(()) };
         match self.train_persist_publish(ctx, &req) {
-            Ok((model, hash)) => {
+            Ok((model, hash, position_note)) => {
                 self.trained += 1;
                 self.last = format!("{} → {}", req.task, &hash[..12.min(hash.len())]);
-                let note = format!("certified and published; {}", settling_note(&model));
+                let note = format!("certified and published; {}; {position_note}", settling_note(&model));
                 Self::answer(ctx, &req, &waiters, cdsp::TrainStatus::DONE, note, hash)
             }
             Err(why) => {
@@ -520,8 +552,8 @@ impl Trainer {
         &self,
         ctx: &mut Context<'_>,
         req: &cdsp::TrainRequest,
-    ) -> Result<(PoseModel, String), NodeError> {
-        let model = self.train(ctx, req)?;
+    ) -> Result<(PoseModel, String, String), NodeError> {
+        let (model, position_note) = self.train(ctx, req)?;
         let msg = Self::model_message(req, &model, ctx.now());
         if let Some(dir) = &self.models_dir {
             ctx.persist(
@@ -530,7 +562,7 @@ impl Trainer {
             )?;
         }
         ctx.publish(&reg::POSE_MODEL, &msg)?;
-        Ok((model, msg.certificate.content_hash))
+        Ok((model, msg.certificate.content_hash, position_note))
     }
 }
 
@@ -564,6 +596,59 @@ pub fn check_demonstration(d: &cdsp::Demonstration) -> Result<(), NodeError> {
 /// about 6 s). The learner imposes the decay-rate floor that guarantees it, and the model's
 /// certificate checks the bound and six rollouts; a model that misses it is refused.
 pub const ORIENTATION_SETTLING: Settling = Settling { from_deg: 5.0, to_deg: 1.0, within_s: 4.0 };
+
+/// What the trainer requires of every position model: from the start of every demonstration, and
+/// from 1.5 times as far from the goal in the same direction (a trial starts up to 1.5 times as
+/// far out as a demonstration does), the learned dynamics come within 1 mm of the goal within
+/// this many seconds (half the generator's plan timeout). A certified model converges from
+/// everywhere, but how fast is not certified: far from its data a component with a decay rate of
+/// 0.03/s can dominate (docs/lab.md, "Seeds 1–10").
+pub const POSITION_SETTLING_S: f64 = 20.0;
+/// How long a settling rollout runs before it counts as not settled (s).
+const POSITION_SETTLING_LIMIT_S: f64 = 60.0;
+/// The contraction rates `γ_p` tried, as multiples of the learner's default, until the position
+/// model settles ([`POSITION_SETTLING_S`]). A larger `γ_p` is a decay-rate floor on every
+/// component, bought with reproduction accuracy, so the default is tried first.
+pub const POSITION_GAMMA_LADDER: [f64; 3] = [1.0, 4.0, 12.0];
+
+/// The slowest time (s) for `m`'s position dynamics to come within 1 mm of the goal from each
+/// demonstration's start and from 1.5 times as far; `None` if one takes longer than
+/// [`POSITION_SETTLING_LIMIT_S`].
+pub fn position_settling_s(m: &PoseModel, demos: &[PoseDemo]) -> Option<f64> {
+    use learner::position::VelocityField as _;
+    let g = &m.position.goal;
+    let goal = nalgebra::Vector3::new(g[0], g[1], g[2]);
+    let f = |x: &nalgebra::Vector3<f64>| {
+        let v = m.position.velocity(&[x.x, x.y, x.z]);
+        nalgebra::Vector3::new(v[0], v[1], v[2])
+    };
+    // Demonstrations end at the model's goal up to noise; their starts are taken relative to
+    // their own last sample, so the check is about the model's goal frame.
+    let starts = demos.iter().filter_map(|d| {
+        let (first, last) = (d.poses.first()?, d.poses.last()?);
+        let off = nalgebra::Vector3::from(first.position) - nalgebra::Vector3::from(last.position);
+        Some([goal + off, goal + off * 1.5])
+    });
+    let dt = 0.01;
+    let mut slowest = 0.0f64;
+    for x0 in starts.flatten() {
+        let mut x = x0;
+        let mut t = 0.0;
+        while (x - goal).norm() >= 1e-3 {
+            if t > POSITION_SETTLING_LIMIT_S {
+                return None;
+            }
+            let k1 = f(&x);
+            let k2 = f(&(x + k1 * (0.5 * dt)));
+            let k3 = f(&(x + k2 * (0.5 * dt)));
+            let k4 = f(&(x + k3 * dt));
+            x += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt / 6.0);
+            t += dt;
+        }
+        slowest = slowest.max(t);
+    }
+    Some(slowest)
+}
 
 /// The settling part of a DONE message: the certified bound, its decay rate and the rollouts.
 pub fn settling_note(m: &PoseModel) -> String {
