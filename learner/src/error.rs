@@ -305,6 +305,17 @@ pub enum FileProblem {
         /// The hash of the content.
         computed: String,
     },
+    /// A model filed for another task than the one it is asked for.
+    #[error("a model of task {found:?}, not of {wanted:?}; train one for {wanted:?}")]
+    WrongTask {
+        /// The task the file says it is for.
+        found: String,
+        /// The task it was asked for.
+        wanted: String,
+    },
+    /// A model file without the task it is for.
+    #[error("names no task (a model file must say which task it was trained for); retrain it")]
+    NoTask,
     /// A stored certificate that failed.
     #[error("a stored certificate is not ok; refusing to load an unverified model")]
     Uncertified,

@@ -5,8 +5,11 @@
 //! { "format": "<tag>", "version": <n>, <the body's fields>, "sha256": "<hex>" }
 //! ```
 //!
-//! `sha256` is taken over the compact JSON of everything before it (format, version and body,
-//! in that order), so a reader detects any edit or corruption of the content. A reader accepts
+//! `sha256` is taken over the compact JSON of the format, version and body, in that order, so a
+//! reader detects any edit or corruption of the content. A file may also carry a `"task"` after
+//! its version: the task the model was trained for ([`Envelope::to_json_for`]). The task is a
+//! label outside the hash, so a model's content hash names its dynamics alone (the same model
+//! has the same hash whatever it was filed under); it guards against mix-ups, not forgery. A reader accepts
 //! versions 1 to the newest it knows; the format decides which version a body needs (a file is
 //! written with the lowest version that holds it, so older readers keep reading what they can,
 //! and refuse what they would misread).
@@ -55,6 +58,8 @@ struct Hashed<'a, B> {
 struct Sealed<'a, B> {
     format: &'a str,
     version: u32,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    task: Option<&'a str>,
     #[serde(flatten)]
     body: &'a B,
     sha256: String,
@@ -63,6 +68,8 @@ struct Sealed<'a, B> {
 #[derive(Deserialize)]
 struct Opened<B> {
     version: u32,
+    #[serde(default)]
+    task: Option<String>,
     #[serde(flatten)]
     body: B,
     sha256: String,
@@ -78,8 +85,18 @@ impl Envelope {
 
     /// The file's text (pretty JSON) for `body` written as `version`.
     pub fn to_json<B: Serialize>(&self, version: u32, body: &B) -> String {
-        let sealed = Sealed { format: self.format, version, body, sha256: self.content_hash(version, body) };
-        serde_json::to_string_pretty(&sealed).expect("model bodies serialise")
+        self.sealed(version, None, body)
+    }
+
+    /// The file's text for `body` written as `version`, labelled with the `task` it is for.
+    pub fn to_json_for<B: Serialize>(&self, version: u32, task: &str, body: &B) -> String {
+        self.sealed(version, Some(task), body)
+    }
+
+    fn sealed<B: Serialize>(&self, version: u32, task: Option<&str>, body: &B) -> String {
+        let sha256 = self.content_hash(version, body);
+        serde_json::to_string_pretty(&Sealed { format: self.format, version, task, body, sha256 })
+            .expect("model bodies serialise")
     }
 
     /// Parse a file's text: format tag, supported version, shape of the body, then
@@ -91,6 +108,16 @@ impl Envelope {
         text: &str,
         check: impl FnOnce(u32, &B) -> std::result::Result<(), FileProblem>,
     ) -> Result<B> {
+        self.open(name, text, check).map(|(body, _)| body)
+    }
+
+    /// [`Envelope::from_json`], also giving the file's task label (None: it has none).
+    pub fn open<B: Serialize + DeserializeOwned>(
+        &self,
+        name: &str,
+        text: &str,
+        check: impl FnOnce(u32, &B) -> std::result::Result<(), FileProblem>,
+    ) -> Result<(B, Option<String>)> {
         let bf = |problem: FileProblem| LearnerError::file(name, problem);
         let v: serde_json::Value =
             serde_json::from_str(text).map_err(|e| bf(FileProblem::NotJson(e.to_string())))?;
@@ -108,7 +135,7 @@ impl Envelope {
         if computed != f.sha256 {
             return Err(bf(FileProblem::HashMismatch { stored: f.sha256, computed }));
         }
-        Ok(f.body)
+        Ok((f.body, f.task))
     }
 }
 

@@ -186,38 +186,55 @@ impl PoseModel {
         FILE.content_hash(self.file_version(), &BodyRef { model: self })
     }
 
-    /// The model file's text.
-    pub fn to_json(&self) -> String {
-        FILE.to_json(self.file_version(), &BodyRef { model: self })
+    /// The model file's text, labelled with the `task` it was trained for (outside the content
+    /// hash: [`crate::model_file`]).
+    pub fn to_json(&self, task: &str) -> String {
+        FILE.to_json_for(self.file_version(), task, &BodyRef { model: self })
     }
 
-    /// Parse a model file (format, version, content hash and certificates checked).
-    pub fn from_json(name: &str, text: &str) -> Result<Self> {
+    /// Parse a model file for `task` (format, version, content hash, certificates and task
+    /// checked): a model of another task, or a file that names none, is refused.
+    pub fn from_json(name: &str, text: &str, task: &str) -> Result<Self> {
+        let (model, found) = Self::open(name, text)?;
+        if found != task {
+            return Err(LearnerError::file(name, FileProblem::WrongTask { found, wanted: task.into() }));
+        }
+        Ok(model)
+    }
+
+    /// Parse a model file and give the task it is for (a file that names none is refused).
+    pub fn open(name: &str, text: &str) -> Result<(Self, String)> {
         let bf = |problem: FileProblem| LearnerError::file(name, problem);
-        let body: Body = FILE.from_json(name, text, |version, b: &Body| {
+        let (body, task): (Body, _) = FILE.open(name, text, |version, b: &Body| {
             let needed = b.model.file_version();
             if version != needed {
                 return Err(FileProblem::VersionMismatch { version, needed });
             }
             Ok(())
         })?;
+        let task = task.filter(|t| !t.is_empty()).ok_or_else(|| bf(FileProblem::NoTask))?;
         let mut model = body.model;
         model.position.rebuild().map_err(|e| bf(FileProblem::InvalidModel(Box::new(e))))?;
         model.orientation.rebuild().map_err(|e| bf(FileProblem::InvalidModel(Box::new(e))))?;
         if !model.certified() {
             return Err(bf(FileProblem::Uncertified));
         }
-        Ok(model)
+        Ok((model, task))
     }
 
-    /// Write the model file.
-    pub fn save(&self, path: &Path) -> Result<()> {
-        model_file::write(path, &self.to_json())
+    /// Write the model file for `task`.
+    pub fn save(&self, path: &Path, task: &str) -> Result<()> {
+        model_file::write(path, &self.to_json(task))
     }
 
-    /// Read and verify a model file.
-    pub fn load(path: &Path) -> Result<Self> {
-        Self::from_json(&path.display().to_string(), &model_file::read(path)?)
+    /// Read and verify a model file for `task` ([`PoseModel::from_json`]).
+    pub fn load(path: &Path, task: &str) -> Result<Self> {
+        Self::from_json(&path.display().to_string(), &model_file::read(path)?, task)
+    }
+
+    /// Read and verify a model file; gives the task it is for ([`PoseModel::open`]).
+    pub fn open_file(path: &Path) -> Result<(Self, String)> {
+        Self::open(&path.display().to_string(), &model_file::read(path)?)
     }
 
     /// Roll out from `start` (at rest) to `goal` with step `dt` for `duration` s (Algorithm 1

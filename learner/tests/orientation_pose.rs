@@ -46,9 +46,23 @@ fn pose_model_trains_saves_and_rolls_out() {
 
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("pose.json");
-    fit.model.save(&path).unwrap();
-    let back = PoseModel::load(&path).unwrap();
+    fit.model.save(&path, "reach").unwrap();
+    let back = PoseModel::load(&path, "reach").unwrap();
     assert_eq!(back.content_hash(), fit.model.content_hash());
+    // The task is a label outside the content hash: the same model filed under another task
+    // has the same hash, and is refused for any task but its own, naming both.
+    let text = std::fs::read_to_string(&path).unwrap();
+    assert_eq!(PoseModel::open("t", &fit.model.to_json("other")).unwrap().1, "other");
+    let e = PoseModel::load(&path, "pour").unwrap_err();
+    assert!(matches!(&e, LearnerError::BadFile { problem: FileProblem::WrongTask { .. }, .. }), "{e}");
+    let msg = e.to_string();
+    assert!(msg.contains("pose.json") && msg.contains("\"reach\"") && msg.contains("\"pour\""), "{msg}");
+    let untasked = text.replacen("  \"task\": \"reach\",\n", "", 1);
+    assert_ne!(untasked, text);
+    assert!(matches!(
+        PoseModel::from_json("t", &untasked, "reach"),
+        Err(LearnerError::BadFile { problem: FileProblem::NoTask, .. })
+    ));
 
     // a start outside the demos, a goal moved away from the training goal
     let start = Pose { position: [1.1, -0.5, 0.1], orientation: quat::exp(&Vector3::new(1.2, -0.4, 0.3)) };
@@ -69,7 +83,7 @@ fn pose_model_trains_saves_and_rolls_out() {
     let tampered = text.replacen("\"kappa\": 0.7", "\"kappa\": 0.71", 1);
     assert_ne!(tampered, text);
     assert!(matches!(
-        PoseModel::from_json("t", &tampered),
+        PoseModel::from_json("t", &tampered, "reach"),
         Err(LearnerError::BadFile { problem: FileProblem::HashMismatch { .. }, .. })
     ));
 }

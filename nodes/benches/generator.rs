@@ -19,7 +19,9 @@ fn bench(c: &mut Criterion) {
         ..SessionConfig::default()
     };
     nodes::lab::inproc::run(cfg, 1, 200_000, Some(dir.path().into())).unwrap();
-    let model = learner::pose::PoseModel::load(&dir.path().join("models/wire-insertion.json")).unwrap();
+    let model =
+        learner::pose::PoseModel::load(&dir.path().join("models/wire-insertion.json"), "wire-insertion")
+            .unwrap();
     let goal = model.goal();
     let mut g = PoseGenerator::new(GeneratorConfig { timeout_s: 1e9, ..GeneratorConfig::default() });
     g.insert_model("wire-insertion", model);

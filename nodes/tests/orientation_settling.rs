@@ -53,8 +53,9 @@ fn session(seed: u64) -> Vec<Trained> {
         .iter()
         .map(|r| {
             let path = dir.path().join("models").join(format!("{}.json", r.name));
-            let model =
-                std::fs::read_to_string(&path).ok().map(|t| PoseModel::from_json(&r.name, &t).unwrap());
+            let model = std::fs::read_to_string(&path)
+                .ok()
+                .map(|t| PoseModel::from_json(&r.name, &t, &r.name).unwrap());
             (r.name.clone(), r.training_message.clone(), model)
         })
         .collect()

@@ -1,7 +1,7 @@
 //! The pose-dynamics generator node: drives the arm with a task's learned dynamics.
 //!
 //! Holds the latest verified `POSE_MODEL` per task (the model JSON is re-checked: format, content
-//! hash, certificates). On `PLAN_REQUEST` (task, arm, goal pose, optional start) it starts a plan
+//! hash, certificates, and that the file is for the message's task). On `PLAN_REQUEST` (task, arm, goal pose, optional start) it starts a plan
 //! that replaces any running one; on every `ENDPOINT_STATE` it integrates the learned dynamics
 //! closed-loop from the *measured* pose (Algorithm 1 steps 10–13: position translated to the goal
 //! frame, orientation through `e = log(q_g ⊗ q̄)` with the generator's own ω state) over a short
@@ -332,7 +332,10 @@ impl Node for PoseGenerator {
             GeneratorInput::PlanRequest(r) => self.on_plan_request(ctx, r),
             GeneratorInput::PoseModel(m) => {
                 crate::names::check_name("task", &m.task)?;
-                let model = PoseModel::from_json(&format!("POSE_MODEL for {}", m.task), &m.model_json)?;
+                // A model of another task is refused (the file names its task); the model this
+                // task already has stays.
+                let model =
+                    PoseModel::from_json(&format!("POSE_MODEL for {}", m.task), &m.model_json, &m.task)?;
                 self.last = format!(
                     "model for {} ({})",
                     m.task,

@@ -435,7 +435,7 @@ impl Trainer {
                 far_starts_total: (pc.far_starts_total + oc.starts_total) as i32,
                 content_hash: m.content_hash(),
             },
-            model_json: m.to_json(),
+            model_json: m.to_json(&req.task),
         }
     }
 }

@@ -210,10 +210,18 @@ fn what_ifs_change_the_outputs_and_say_so() {
     std::fs::write(&junk, "{\"not\": \"a model\"}").unwrap();
     fails_with(
         &["replay", p(&log), "--node", "pose_generator", "--model", p(&junk)],
-        &["junk.json", "not a pose model"],
+        &["junk.json", "not a usable pose model"],
     );
+    // A model is used only for its own task.
     fails_with(
         &["replay", p(&log), "--node", "pose_generator", "--model", &format!("pouring={}", p(&same))],
+        &["same.json", "a model of task \"wire-insertion\", not of \"pouring\""],
+    );
+    let pouring = dir.path().join("pouring.json");
+    let (m, _) = learner::pose::PoseModel::open("same", &model).unwrap();
+    std::fs::write(&pouring, m.to_json("pouring")).unwrap();
+    fails_with(
+        &["replay", p(&log), "--node", "pose_generator", "--model", p(&pouring)],
         &["no POSE_MODEL of task \"pouring\""],
     );
 }

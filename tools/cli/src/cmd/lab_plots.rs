@@ -17,8 +17,8 @@ pub fn plot_all(plots: &Path, models: &Path, demos: &Path, tasks: &[String]) -> 
         if !model_path.exists() {
             continue;
         }
-        let model =
-            PoseModel::load(&model_path).with_context(|| format!("loading {}", model_path.display()))?;
+        let model = PoseModel::load(&model_path, task)
+            .with_context(|| format!("loading {}", model_path.display()))?;
         let demos = nodes::lab::demo_logger::load_all(demos, task)?;
         let goal = model.goal();
         let mut pairs = Vec::new();

@@ -57,8 +57,8 @@ pub struct ReplayArgs {
     /// log's first event); recorded outputs after it are not compared.
     #[arg(long, value_name = "T")]
     pub until: Option<f64>,
-    /// What-if (pose_generator): drive with this model file instead of the `POSE_MODEL`s in the
-    /// log; `TASK=FILE` replaces only that task's.
+    /// What-if (pose_generator): drive with this model file instead of the `POSE_MODEL`s of its
+    /// task in the log; `TASK=FILE` also checks that the file is that task's.
     #[arg(long, value_name = "[TASK=]FILE")]
     pub model: Vec<String>,
     /// What-if: change one of the node's settings (`timeout_s=20`, `tol=[0.002,0.03]`,
@@ -103,9 +103,9 @@ fn node_names() -> String {
         .join(", ")
 }
 
-/// A what-if model: which task (None: all) and its file's text.
+/// A what-if model: the task it is for and its file's text.
 struct ModelSwap {
-    task: Option<String>,
+    task: String,
     path: PathBuf,
     json: String,
 }
@@ -114,15 +114,19 @@ fn model_swaps(specs: &[String]) -> anyhow::Result<Vec<ModelSwap>> {
     specs
         .iter()
         .map(|s| {
-            let (task, file) = match s.split_once('=') {
-                Some((t, f)) => (Some(t.to_owned()), f),
+            let (asked, file) = match s.split_once('=') {
+                Some((t, f)) => (Some(t), f),
                 None => (None, s.as_str()),
             };
             let path = PathBuf::from(file);
             let json = std::fs::read_to_string(&path)
                 .with_context(|| format!("--model {}: cannot read the model file", path.display()))?;
-            learner::pose::PoseModel::from_json(&path.display().to_string(), &json)
-                .with_context(|| format!("--model {}: not a pose model", path.display()))?;
+            let name = path.display().to_string();
+            let task = match asked {
+                Some(t) => learner::pose::PoseModel::from_json(&name, &json, t).map(|_| t.to_owned()),
+                None => learner::pose::PoseModel::open(&name, &json).map(|(_, t)| t),
+            }
+            .with_context(|| format!("--model {s}: not a usable pose model"))?;
             Ok(ModelSwap { task, path, json })
         })
         .collect()
@@ -134,7 +138,7 @@ fn swap_model(ev: &mut LogEvent, swaps: &[ModelSwap], used: &mut BTreeSet<usize>
         return;
     }
     let Ok(mut m) = cdsp::PoseModel::decode(&ev.data) else { return };
-    let Some(i) = swaps.iter().position(|s| s.task.as_deref().is_none_or(|t| t == m.task)) else { return };
+    let Some(i) = swaps.iter().position(|s| s.task == m.task) else { return };
     m.model_json = swaps[i].json.clone();
     if let Ok(data) = m.encode() {
         ev.data = data;
@@ -286,7 +290,7 @@ fn replay(a: &ReplayArgs) -> anyhow::Result<Outcome> {
         bail!(
             "--model {}: the log has no POSE_MODEL{} for it to replace",
             swaps[i].path.display(),
-            swaps[i].task.as_deref().map(|t| format!(" of task {t:?}")).unwrap_or_default()
+            format!(" of task {:?}", swaps[i].task)
         );
     }
 
