@@ -19,7 +19,7 @@ use lcmtypes::LcmMessage;
 use nalgebra::Vector3;
 use robot::{Arm, ArmModel, AttemptBudget, Baxter, IkOptions, IkTarget, JointVector, Pose};
 use serde::Serialize;
-use std::collections::VecDeque;
+use std::collections::{BTreeSet, VecDeque};
 use std::path::PathBuf;
 
 /// Session settings (built from the session spec; what the demonstrator publishes as its
@@ -153,7 +153,10 @@ pub struct Demonstrator {
     next_plan_id: i64,
     plan_status: Option<cdsp::PlanStatus>,
     train_status: Option<cdsp::TrainStatus>,
-    demos_received: usize,
+    /// The recordings it started (task, demo id), and those of them announced: a demonstration
+    /// counts once, and only one it recorded (anyone may send `DEMONSTRATION`s).
+    demos_started: BTreeSet<(String, i64)>,
+    demos_received: BTreeSet<(String, i64)>,
     done: bool,
     note: String,
 }
@@ -228,7 +231,8 @@ impl Demonstrator {
             next_plan_id: 1,
             plan_status: None,
             train_status: None,
-            demos_received: 0,
+            demos_started: BTreeSet::new(),
+            demos_received: BTreeSet::new(),
             done: false,
             note: String::new(),
         })
@@ -387,6 +391,7 @@ impl Demonstrator {
                     Some(t) => t,
                     None => {
                         Self::control(ctx, name, cdsp::DemoControl::START, *id)?;
+                        self.demos_started.insert((name.to_string(), *id));
                         *t0.insert(now)
                     }
                 };
@@ -592,7 +597,8 @@ impl Node for Demonstrator {
         let done: usize = self.reports.iter().map(|r| r.results.len()).sum();
         format!(
             "{left} steps left; {} demos recorded; {done} trials done; {}",
-            self.demos_received, self.note
+            self.demos_received.len(),
+            self.note
         )
     }
     fn on_message(&mut self, _ctx: &mut Context<'_>, input: DemonstratorInput) -> Result<(), NodeError> {
@@ -627,10 +633,13 @@ impl Node for Demonstrator {
                 }
             }
             DemonstratorInput::Demonstration(d) => {
+                let key = (d.task.clone(), d.demo_id);
+                if !self.demos_started.contains(&key) || !self.demos_received.insert(key) {
+                    return Ok(());
+                }
                 if let Some(i) = self.tasks.iter().position(|t| t.name == d.task) {
                     self.reports[i].demos += 1;
                 }
-                self.demos_received += 1;
             }
         }
         Ok(())
