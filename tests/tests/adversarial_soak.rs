@@ -1,5 +1,5 @@
 //! Soak (issue 18): a minute of the realtime lab (`cdsp lab --realtime`, one task, 3
-//! demonstrations, 6 trials: about 70 s) with seeded random hostile traffic beside it for the
+//! demonstrations, 7 trials: about 70 s) with seeded random hostile traffic beside it for the
 //! whole session, bounded in count (60,000 messages) and time (the session, at most 150 s):
 //! garbage on every registry channel, names that are paths, requests for unknown tasks, NaN
 //! goals for the real task, NaN and wrong-arm pose commands, out-of-box joint commands, `PERTURB` and `SESSION_END`,
@@ -148,11 +148,32 @@ impl Sent {
 /// session's own demonstrations (edited: same id, shifted times) and train requests.
 fn attack(url: &str, stop: &AtomicBool) -> Sent {
     let lcm = Lcm::new(url).unwrap();
+    // The session's messages, heard on a thread of their own (the attacker's floods would fill
+    // LCM's queue of a subscription it handled itself), only the task's kept.
     let heard: Arc<Mutex<Vec<(String, Vec<u8>)>>> = Arc::default();
-    for ch in ["DEMONSTRATION", "TRAIN_REQUEST"] {
-        let h = heard.clone();
-        lcm.subscribe(ch, move |m| h.lock().unwrap().push((m.channel.clone(), m.data.clone()))).unwrap();
-    }
+    let ears = {
+        let (heard, url) = (heard.clone(), url.to_owned());
+        let stop = Arc::new(AtomicBool::new(false));
+        let done = stop.clone();
+        let thread = std::thread::spawn(move || {
+            let lcm = Lcm::new(&url).unwrap();
+            for ch in ["DEMONSTRATION", "TRAIN_REQUEST"] {
+                let h = heard.clone();
+                lcm.subscribe(ch, move |m| {
+                    let ours = cdsp::Demonstration::decode(&m.data).is_ok_and(|d| d.task == TASK)
+                        || cdsp::TrainRequest::decode(&m.data).is_ok_and(|r| r.task == TASK);
+                    if ours {
+                        h.lock().unwrap().push((m.channel.clone(), m.data.clone()));
+                    }
+                })
+                .unwrap();
+            }
+            while !done.load(Ordering::Relaxed) {
+                let _ = lcm.handle_timeout(Duration::from_millis(20));
+            }
+        });
+        (stop, thread)
+    };
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(18);
     let (mut sent, mut copied) = (Sent::default(), BTreeSet::new());
     let t0 = Instant::now();
@@ -161,7 +182,6 @@ fn attack(url: &str, stop: &AtomicBool) -> Sent {
         && sent.total < MAX_MESSAGES
         && t0.elapsed().as_secs_f64() < MAX_SECONDS
     {
-        let _ = lcm.handle_timeout(Duration::ZERO);
         for (ch, data) in std::mem::take(&mut *heard.lock().unwrap()) {
             if ch == "DEMONSTRATION" {
                 let Ok(mut d) = cdsp::Demonstration::decode(&data) else { continue };
@@ -199,6 +219,8 @@ fn attack(url: &str, stop: &AtomicBool) -> Sent {
         std::thread::sleep(Duration::from_millis(10));
     }
     sent.seconds = t0.elapsed().as_secs_f64();
+    ears.0.store(true, Ordering::Relaxed);
+    ears.1.join().unwrap();
     sent
 }
 
@@ -246,7 +268,7 @@ fn a_minute_of_the_realtime_lab_succeeds_beside_hostile_traffic() {
         Listener::new(&url, &["DEMONSTRATION", "TRAIN_STATUS", "POSE_MODEL", "HEARTBEAT_BAXTER_DRIVER"]);
     let started = Instant::now();
     let lab = std::process::Command::new(workspace_bin("cdsp"))
-        .args(["lab", "--realtime", "--tasks", TASK, "--demos", "3", "--trials", "6"])
+        .args(["lab", "--realtime", "--tasks", TASK, "--demos", "3", "--trials", "7"])
         .args(["--port", &port.to_string(), "--out", out.to_str().unwrap()])
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
@@ -279,13 +301,14 @@ fn a_minute_of_the_realtime_lab_succeeds_beside_hostile_traffic() {
         sent.total, sent.seconds, sent.by_kind
     );
     assert!(session_s >= 60.0 && sent.seconds >= 60.0, "a minute beside the traffic: {session_s:.1} s");
-    assert!(sent.by_kind.get("duplicate").copied().unwrap_or(0) >= 9, "the session's messages were re-sent");
+    // Two copies of each of the 3 demonstrations, three of the train request.
+    assert_eq!(sent.by_kind.get("duplicate").copied(), Some(9), "the session's messages were re-sent");
 
     // Every trial ran and succeeded.
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("trials.json")).unwrap()).unwrap();
     let trials = report["tasks"][0]["results"].as_array().unwrap();
-    assert_eq!(trials.len(), 6, "every trial ran");
+    assert_eq!(trials.len(), 7, "every trial ran");
     assert!(trials.iter().all(|t| t["success"] == true), "{trials:?}");
     assert_eq!(report["tasks"][0]["demos"], 3, "the demonstrator counted each demonstration once");
 
@@ -293,7 +316,8 @@ fn a_minute_of_the_realtime_lab_succeeds_beside_hostile_traffic() {
     // logger's dataset and in the trainer's store; the model of the DONE answer.
     let mut announced: BTreeMap<i64, serde_json::Value> = BTreeMap::new();
     for h in listen.on("DEMONSTRATION") {
-        let d = cdsp::Demonstration::decode(&h.data).unwrap();
+        // The attacker's garbage on the channel does not decode; its copies come after.
+        let Ok(d) = cdsp::Demonstration::decode(&h.data) else { continue };
         announced.entry(d.demo_id).or_insert_with(|| d.to_json());
     }
     assert_eq!(announced.keys().copied().collect::<Vec<_>>(), [1, 2, 3], "three demonstrations");
@@ -309,7 +333,7 @@ fn a_minute_of_the_realtime_lab_succeeds_beside_hostile_traffic() {
     let done: Vec<cdsp::TrainStatus> = listen
         .on("TRAIN_STATUS")
         .iter()
-        .map(|h| cdsp::TrainStatus::decode(&h.data).unwrap())
+        .filter_map(|h| cdsp::TrainStatus::decode(&h.data).ok())
         .filter(|s| s.task == TASK && s.state == cdsp::TrainStatus::DONE)
         .collect();
     assert!(!done.is_empty(), "the task was trained");
@@ -318,17 +342,22 @@ fn a_minute_of_the_realtime_lab_succeeds_beside_hostile_traffic() {
         done.iter().all(|s| s.model_hash == model.content_hash()),
         "the model on disk is the one announced"
     );
-    assert!(!listen.on("POSE_MODEL").is_empty());
+    assert!(listen.on("POSE_MODEL").iter().any(|h| cdsp::PoseModel::decode(&h.data).is_ok()));
     let entries: Vec<_> = std::fs::read_dir(root.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
     assert_eq!(entries, ["lab"], "nothing outside the session's directory");
 
     // RSS flat per node.
-    let driver = listen.on("HEARTBEAT_BAXTER_DRIVER");
-    let degraded = driver
+    let driver: Vec<cdsp::Heartbeat> = listen
+        .on("HEARTBEAT_BAXTER_DRIVER")
         .iter()
-        .filter(|h| cdsp::Heartbeat::decode(&h.data).unwrap().state == cdsp::Heartbeat::DEGRADED)
-        .count();
-    eprintln!("soak: driver heartbeats {} ({degraded} DEGRADED)", driver.len());
+        .filter_map(|h| cdsp::Heartbeat::decode(&h.data).ok())
+        .collect();
+    let degraded = driver.iter().filter(|h| h.state == cdsp::Heartbeat::DEGRADED).count();
+    eprintln!(
+        "soak: driver heartbeats {} ({degraded} DEGRADED); last: {:?}",
+        driver.len(),
+        driver.last().map(|h| &h.status)
+    );
     for (name, samples) in &rss {
         let (before, end, ok) = flat(samples, 10.0);
         eprintln!("soak: {name} RSS peak {before} kB before the last quarter, {end} kB in it");

@@ -514,4 +514,18 @@ mod tests {
         record(&mut h2, 0, 1, |t| t);
         assert_eq!(std::fs::read(dir.path().join("t/demo_1.json")).unwrap(), saved);
     }
+
+    #[test]
+    fn a_recording_longer_than_the_limit_is_dropped_and_nothing_is_saved() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut h = NodeHost::new(DemoLogger::new(Arm::Left, Some(dir.path().into())).unwrap(), 1);
+        h.deliver(0, reg::DEMO_CONTROL.name(), &control(cdsp::DemoControl::START, 1));
+        for k in 0..=MAX_SAMPLES as i64 {
+            h.deliver(k * 10_000, reg::JOINT_STATE.name(), &state(k * 10_000, super::super::driver::NEUTRAL));
+        }
+        assert!(h.last_error().unwrap().contains("over 12000 samples; dropped"), "{:?}", h.last_error());
+        h.deliver(200_000_000, reg::DEMO_CONTROL.name(), &control(cdsp::DemoControl::STOP, 1));
+        assert!(!dir.path().join("t/demo_1.json").exists(), "nothing saved");
+        assert!(h.node().status().contains("saved 0"), "{}", h.node().status());
+    }
 }
