@@ -22,7 +22,11 @@ fn main() -> anyhow::Result<()> {
     common::init_logging();
     let a = Args::parse();
     let spec_run = common::run_from_spec(&a.common, LabNode::PoseGenerator, |s| {
-        Ok(PoseGenerator::new(s.generator_config()))
+        let g = PoseGenerator::new(s.generator_config());
+        Ok(match s.trainer_config().models {
+            Some(models) => g.with_restart(&s.state_dir(LabNode::PoseGenerator), &models, &s.tasks),
+            None => g,
+        })
     });
     if spec_run?.is_some() {
         return Ok(());

@@ -32,8 +32,10 @@ struct Args {
 fn main() -> anyhow::Result<()> {
     common::init_logging();
     let a = Args::parse();
-    if common::run_from_spec(&a.common, LabNode::Trainer, |s| Trainer::from_config(s.trainer_config()))?
-        .is_some()
+    if common::run_from_spec(&a.common, LabNode::Trainer, |s| {
+        Ok(Trainer::from_config(s.trainer_config())?.with_journal(&s.state_dir(LabNode::Trainer)))
+    })?
+    .is_some()
     {
         return Ok(());
     }

@@ -8,6 +8,15 @@
 //! from the driver's state (final errors, time, joint-limit hits) and, at the end, writes the
 //! session report and ends the session (`SESSION_END`). Every random choice comes from the
 //! executor-seeded RNG, so a session is reproducible.
+//!
+//! What a node's restart costs is made good here (none of it happens in a session without one):
+//! a demonstration whose recording never came back as a `DEMONSTRATION` (the demo logger died
+//! during it) is recorded again, from the same start along the same path, before the task is
+//! trained, or, if it was the last one, after, and the task trained again; a trial during
+//! which the generator started again (its `CONFIG_POSE_GENERATOR` arrives mid-trial: its plan is
+//! gone) is repeated from its start; a training request still unanswered when the trainer starts
+//! again is asked again (a request it had accepted is in its journal and collapses into it). The
+//! report counts each (`restart_costs`).
 
 use super::driver::NEUTRAL;
 use super::registry as reg;
@@ -19,7 +28,7 @@ use lcmtypes::LcmMessage;
 use nalgebra::Vector3;
 use robot::{Arm, ArmModel, AttemptBudget, Baxter, IkOptions, IkTarget, JointVector, Pose};
 use serde::Serialize;
-use std::collections::VecDeque;
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::path::PathBuf;
 
 /// Session settings (built from the session spec; what the demonstrator publishes as its
@@ -121,11 +130,16 @@ enum Step {
         task: usize,
         sent: bool,
         deadline: i64,
+        /// 0, then 1, 2, … when the task is trained again after re-recorded demonstrations.
+        attempt: i64,
     },
     Trial {
         task: usize,
         idx: usize,
         target: Pose,
+        /// The target as planned (a goal change moves `target`), its start pose and joints, and
+        /// how often it was repeated: what a repetition starts from.
+        planned: (Pose, JointVector, u32),
         start: Pose,
         t0: Option<i64>,
         limit_hit: bool,
@@ -156,10 +170,75 @@ pub struct Demonstrator {
     demos_received: usize,
     done: bool,
     note: String,
+    /// Each demonstration's start joints and path, to record it again.
+    demo_plans: BTreeMap<(usize, i64), (JointVector, Vec<(f64, Pose)>)>,
+    /// Recordings stopped and when, until their `DEMONSTRATION` arrives.
+    stopped: Vec<(usize, i64, i64)>,
+    /// How often each demonstration was recorded.
+    recordings: BTreeMap<(usize, i64), u32>,
+    /// (task, id) of every `DEMONSTRATION` received.
+    received: BTreeSet<(String, i64)>,
+    /// The generator started again during the current trial.
+    generator_restarted: bool,
+    /// The trainer started again while a request waited for its answer.
+    trainer_restarted: bool,
+    costs: RestartCosts,
 }
+
+/// What restarts of other nodes cost the session (all zero without one).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct RestartCosts {
+    /// Demonstrations recorded again (their recording was lost).
+    pub re_recorded_demonstrations: u64,
+    /// Trials repeated (the generator lost their plan).
+    pub repeated_trials: u64,
+    /// Trainings asked for again after re-recorded demonstrations.
+    pub retrainings: u64,
+    /// Training requests sent again to a restarted trainer.
+    pub resent_train_requests: u64,
+}
+
+impl RestartCosts {
+    fn any(&self) -> bool {
+        *self != Self::default()
+    }
+}
+
+/// A demonstration stopped this long ago (µs of session time) that has not come back was lost.
+pub const DEMO_GRACE_US: i64 = 1_000_000;
+/// Recordings of one demonstration, and runs of one trial, at most.
+pub const MAX_ATTEMPTS: u32 = 3;
 
 const TICK: TimerId = 0;
 const TICK_US: i64 = 10_000;
+/// A deadline that never comes.
+const FAR: i64 = i64::MAX / 4;
+
+/// The id of a task's training request (the task's number from 1; a re-training adds 1000 per
+/// attempt, so a late answer to an earlier attempt is not taken for the current one).
+fn request_id(task: usize, attempt: i64) -> i64 {
+    task as i64 + 1 + 1000 * attempt
+}
+
+impl Step {
+    /// A trial not yet started.
+    fn trial(task: usize, idx: usize, target: Pose, start: Pose, q: JointVector, repeats: u32) -> Self {
+        Step::Trial {
+            task,
+            idx,
+            target,
+            planned: (target, q, repeats),
+            start,
+            t0: None,
+            limit_hit: false,
+            pushed: false,
+            moved: false,
+            closest: f64::INFINITY,
+            detour: 0.0,
+            out_of_reach: 0,
+        }
+    }
+}
 
 crate::node_input! {
     /// What the demonstrator receives.
@@ -174,6 +253,10 @@ crate::node_input! {
         PlanStatus(cdsp::PlanStatus) = reg::PLAN_STATUS,
         /// Saved demonstrations (counted in the report).
         Demonstration(cdsp::Demonstration) = reg::DEMONSTRATION,
+        /// The generator's settings: seen mid-trial, the generator started again.
+        GeneratorConfig(cdsp::NodeConfig) = reg::CONFIG_POSE_GENERATOR,
+        /// The trainer's settings: seen while a request waits, the trainer started again.
+        TrainerConfig(cdsp::NodeConfig) = reg::CONFIG_TRAINER,
     }
 }
 
@@ -231,12 +314,23 @@ impl Demonstrator {
             demos_received: 0,
             done: false,
             note: String::new(),
+            demo_plans: BTreeMap::new(),
+            stopped: Vec::new(),
+            recordings: BTreeMap::new(),
+            received: BTreeSet::new(),
+            generator_restarted: false,
+            trainer_restarted: false,
+            costs: RestartCosts::default(),
         })
     }
 
     /// Per-task reports so far.
     pub fn reports(&self) -> &[TaskReport] {
         &self.reports
+    }
+    /// What restarts of other nodes cost so far.
+    pub fn restart_costs(&self) -> RestartCosts {
+        self.costs
     }
     /// Whether the session is over.
     pub fn done(&self) -> bool {
@@ -274,28 +368,17 @@ impl Demonstrator {
                 let (start, q) = self.reachable(ctx, &task.start, task.start_spread);
                 self.steps.push_back(Step::MoveTo { target: q, deadline: far, started: false });
                 let path = tasks::demo_path(task, &start, ctx.rng(), 0.01);
+                self.demo_plans.insert((ti, d as i64 + 1), (q, path.clone()));
                 self.steps.push_back(Step::Demo { task: ti, id: d as i64 + 1, path, t0: None });
                 self.steps.push_back(Step::Settle { until: 0, then_stop: Some((ti, d as i64 + 1)) });
             }
-            self.steps.push_back(Step::Train { task: ti, sent: false, deadline: far });
+            self.steps.push_back(Step::Train { task: ti, sent: false, deadline: far, attempt: 0 });
             for j in 0..self.cfg.trials {
                 let (start, q) =
                     self.reachable(ctx, &task.start, (task.start_spread.0 * 1.5, task.start_spread.1 * 1.5));
                 let (target, _) = self.reachable(ctx, &task.goal, task.target_spread);
                 self.steps.push_back(Step::MoveTo { target: q, deadline: far, started: false });
-                self.steps.push_back(Step::Trial {
-                    task: ti,
-                    idx: j,
-                    target,
-                    start,
-                    t0: None,
-                    limit_hit: false,
-                    pushed: false,
-                    moved: false,
-                    closest: f64::INFINITY,
-                    detour: 0.0,
-                    out_of_reach: 0,
-                });
+                self.steps.push_back(Step::trial(ti, j, target, start, q, 0));
             }
         }
         self.steps.push_back(Step::Finish);
@@ -344,16 +427,121 @@ impl Demonstrator {
 
     fn write_report(&self, ctx: &mut Context<'_>) -> Result<(), NodeError> {
         let Some(path) = &self.cfg.report else { return Ok(()) };
-        let v = serde_json::json!({ "seed": self.cfg.seed, "tasks": self.reports });
+        let mut v = serde_json::json!({ "seed": self.cfg.seed, "tasks": self.reports });
+        if self.costs.any() {
+            v["restart_costs"] = serde_json::json!(self.costs);
+        }
         let text = serde_json::to_string_pretty(&v)
             .map_err(|e| NodeError::rejected("the session report", e.to_string()))?;
         ctx.persist(path.clone(), text.into_bytes())
+    }
+
+    /// The demonstrations of `task` stopped at least `grace` µs before `now` that have not come
+    /// back.
+    fn lost_demos(&self, task: usize, grace: i64, now: i64) -> Vec<i64> {
+        let name = self.tasks[task].name;
+        self.stopped
+            .iter()
+            .filter(|&&(t, id, at)| {
+                t == task
+                    && at.saturating_add(grace) <= now
+                    && !self.received.contains(&(name.to_string(), id))
+            })
+            .map(|&(_, id, _)| id)
+            .collect()
+    }
+
+    /// Puts the recordings of `ids` of `task` in front of the script, as first planned (start
+    /// joints and path); a demonstration recorded [`MAX_ATTEMPTS`] times is given up.
+    fn re_record(&mut self, task: usize, ids: &[i64]) {
+        for &id in ids.iter().rev() {
+            self.stopped.retain(|&(t, i, _)| (t, i) != (task, id));
+            let name = self.tasks[task].name;
+            if self.recordings.get(&(task, id)).copied().unwrap_or(0) >= MAX_ATTEMPTS {
+                self.note = format!("demo {id} of {name} lost {MAX_ATTEMPTS} times: given up");
+                tracing::warn!("{}", self.note);
+                continue;
+            }
+            let Some((q, path)) = self.demo_plans.get(&(task, id)).cloned() else { continue };
+            self.steps.push_front(Step::Settle { until: 0, then_stop: Some((task, id)) });
+            self.steps.push_front(Step::Demo { task, id, path, t0: None });
+            self.steps.push_front(Step::MoveTo { target: q, deadline: FAR, started: false });
+            self.costs.re_recorded_demonstrations += 1;
+            self.note = format!("demo {id} of {} lost: recording it again", self.tasks[task].name);
+            tracing::warn!("{}", self.note);
+        }
+    }
+
+    /// What another node's restart costs, made good before the script goes on: lost recordings
+    /// recorded again (and the task trained again), a trial repeated, a request asked again.
+    /// Returns true when it changed the script (the new front step starts at the next tick).
+    fn make_good(&mut self, ctx: &mut Context<'_>) -> Result<bool, NodeError> {
+        let now = ctx.now();
+        match self.steps.front() {
+            Some(&Step::Train { task, sent: false, .. }) => {
+                let lost = self.lost_demos(task, DEMO_GRACE_US, now);
+                if !lost.is_empty() {
+                    self.re_record(task, &lost);
+                    return Ok(true);
+                }
+            }
+            Some(&Step::Train { task, sent: true, attempt, .. }) => {
+                let answered = self.train_status.as_ref().is_some_and(|s| {
+                    s.state == cdsp::TrainStatus::DONE || s.state == cdsp::TrainStatus::FAILED
+                });
+                let lost = self.lost_demos(task, 0, now);
+                if answered && !lost.is_empty() {
+                    self.steps.pop_front();
+                    self.steps.push_front(Step::Train {
+                        task,
+                        sent: false,
+                        deadline: FAR,
+                        attempt: attempt + 1,
+                    });
+                    self.re_record(task, &lost);
+                    self.costs.retrainings += 1;
+                    return Ok(true);
+                }
+                if std::mem::take(&mut self.trainer_restarted) && !answered {
+                    let r = self.train_request(now, task, attempt);
+                    Self::publish(ctx, &reg::TRAIN_REQUEST, &r)?;
+                    self.costs.resent_train_requests += 1;
+                }
+            }
+            Some(&Step::Trial { task, idx, planned: (target, q, n), start, t0: Some(_), .. })
+                if std::mem::take(&mut self.generator_restarted) && n + 1 < MAX_ATTEMPTS =>
+            {
+                self.steps.pop_front();
+                self.steps.push_front(Step::trial(task, idx, target, start, q, n + 1));
+                self.steps.push_front(Step::MoveTo { target: q, deadline: FAR, started: false });
+                self.costs.repeated_trials += 1;
+                self.note =
+                    format!("trial {idx} of {} repeated: the generator restarted", self.tasks[task].name);
+                tracing::warn!("{}", self.note);
+                return Ok(true);
+            }
+            _ => {}
+        }
+        Ok(false)
+    }
+
+    fn train_request(&self, now: i64, task: usize, attempt: i64) -> cdsp::TrainRequest {
+        cdsp::TrainRequest {
+            utime: now,
+            request_id: request_id(task, attempt),
+            task: self.tasks[task].name.into(),
+            seed: self.cfg.seed as i64,
+            ..Default::default()
+        }
     }
 
     /// Advances the script by one tick; returns true when the current step finished.
     fn run_step(&mut self, ctx: &mut Context<'_>) -> Result<bool, NodeError> {
         let now = ctx.now();
         let (Some(q), Some(pose)) = (self.q, self.pose) else { return Ok(false) };
+        if self.make_good(ctx)? {
+            return Ok(false);
+        }
         let Some(step) = self.steps.front_mut() else { return Ok(false) };
         match step {
             Step::MoveTo { target, deadline, started } => {
@@ -405,6 +593,8 @@ impl Demonstrator {
                 }
                 if now >= *until {
                     if let Some((ti, id)) = then_stop.take() {
+                        self.stopped.push((ti, id, now));
+                        *self.recordings.entry((ti, id)).or_default() += 1;
                         Self::control(ctx, self.tasks[ti].name, cdsp::DemoControl::STOP, id)?;
                         Self::guide(ctx, false, &pose)?;
                     }
@@ -412,19 +602,15 @@ impl Demonstrator {
                 }
                 Ok(false)
             }
-            Step::Train { task, sent, deadline } => {
+            Step::Train { task, sent, deadline, attempt } => {
                 let name = self.tasks[*task].name;
                 if !*sent {
                     *sent = true;
                     *deadline = now + 600_000_000;
                     self.train_status = None;
-                    let r = cdsp::TrainRequest {
-                        utime: now,
-                        request_id: *task as i64 + 1,
-                        task: name.into(),
-                        seed: self.cfg.seed as i64,
-                        ..Default::default()
-                    };
+                    self.trainer_restarted = false;
+                    let (task, attempt) = (*task, *attempt);
+                    let r = self.train_request(now, task, attempt);
                     Self::publish(ctx, &reg::TRAIN_REQUEST, &r)?;
                     return Ok(false);
                 }
@@ -470,6 +656,7 @@ impl Demonstrator {
                 target,
                 start,
                 t0,
+                planned: _,
                 limit_hit,
                 pushed,
                 moved,
@@ -482,6 +669,7 @@ impl Demonstrator {
                     Some(t) => t,
                     None => {
                         self.plan_status = None;
+                        self.generator_restarted = false;
                         self.next_plan_id += 1;
                         Self::plan_request(ctx, self.next_plan_id, name, target)?;
                         self.clamped = false;
@@ -615,10 +803,20 @@ impl Node for Demonstrator {
             // Only the answers to its own requests: a status of someone else's request (anyone on
             // the group may ask) must not replace the one it waits for.
             DemonstratorInput::TrainStatus(s) => {
-                if self.steps.front().is_some_and(
-                    |st| matches!(st, Step::Train { task, .. } if s.request_id == *task as i64 + 1),
-                ) {
+                if self.steps.front().is_some_and(|st| {
+                    matches!(st, Step::Train { task, attempt, .. } if s.request_id == request_id(*task, *attempt))
+                }) {
                     self.train_status = Some(s);
+                }
+            }
+            DemonstratorInput::GeneratorConfig(_) => {
+                if matches!(self.steps.front(), Some(Step::Trial { t0: Some(_), .. })) {
+                    self.generator_restarted = true;
+                }
+            }
+            DemonstratorInput::TrainerConfig(_) => {
+                if matches!(self.steps.front(), Some(Step::Train { sent: true, .. })) {
+                    self.trainer_restarted = true;
                 }
             }
             DemonstratorInput::PlanStatus(s) => {
@@ -630,6 +828,7 @@ impl Node for Demonstrator {
                 if let Some(i) = self.tasks.iter().position(|t| t.name == d.task) {
                     self.reports[i].demos += 1;
                 }
+                self.received.insert((d.task.clone(), d.demo_id));
                 self.demos_received += 1;
             }
         }

@@ -9,6 +9,10 @@
 //! is, and a new goal mid-motion is followed smoothly. `PLAN_STATUS` reports CONVERGED with the
 //! final errors, or FAILED and why (no model for the task, bad goal, timeout); RUNNING is meant
 //! at 2 Hz but never sent (see `on_endpoint`).
+//!
+//! Restarted within a session ([`PoseGenerator::with_restart`]: a start marker in its state
+//! directory), it reloads the models the trainer persisted; the plan it was running is gone, and
+//! the demonstrator, seeing the generator's configuration again mid-trial, repeats the trial.
 
 use super::registry as reg;
 use super::{quat, vec3};
@@ -77,7 +81,18 @@ pub struct PoseGenerator {
     plan: Option<Plan>,
     commands: u64,
     last: String,
+    restart: Option<Restart>,
 }
+
+/// Where a restarted generator finds its way back: its start marker and the trainer's models.
+struct Restart {
+    marker: std::path::PathBuf,
+    models: std::path::PathBuf,
+    tasks: Vec<String>,
+}
+
+/// The start marker's file name in the generator's state directory.
+pub const START_MARKER: &str = "started.json";
 
 crate::node_input! {
     /// What the generator receives.
@@ -115,7 +130,42 @@ fn status_msg(
 impl PoseGenerator {
     /// A generator with no models yet.
     pub fn new(cfg: GeneratorConfig) -> Self {
-        Self { cfg, models: BTreeMap::new(), plan: None, commands: 0, last: String::new() }
+        Self { cfg, models: BTreeMap::new(), plan: None, commands: 0, last: String::new(), restart: None }
+    }
+
+    /// Marks its start in `state` ([`START_MARKER`]); started again with the marker there (a
+    /// restart within the session), it loads the models of `tasks` persisted in `models`.
+    pub fn with_restart(
+        mut self,
+        state: &std::path::Path,
+        models: &std::path::Path,
+        tasks: &[String],
+    ) -> Self {
+        self.restart =
+            Some(Restart { marker: state.join(START_MARKER), models: models.into(), tasks: tasks.to_vec() });
+        self
+    }
+
+    fn on_start_or_restart(&mut self, ctx: &mut Context<'_>) -> Result<(), NodeError> {
+        let Some(r) = &self.restart else { return Ok(()) };
+        if !r.marker.exists() {
+            return ctx.persist(r.marker.clone(), b"{}".to_vec());
+        }
+        let mut loaded = Vec::new();
+        for task in r.tasks.clone() {
+            let path = crate::names::json_under(&r.models, "task", &task)?;
+            if !path.exists() {
+                continue;
+            }
+            let bytes = ctx.load(&path)?;
+            let text = String::from_utf8_lossy(&bytes);
+            let m = PoseModel::from_json(&path.display().to_string(), &text)?;
+            self.models.insert(task.clone(), m);
+            loaded.push(task);
+        }
+        self.last = format!("restarted; models reloaded from disk: {loaded:?}");
+        tracing::warn!("{}", self.last);
+        Ok(())
     }
 
     /// Adds a model directly (tests, or models loaded from disk at start).
@@ -325,6 +375,9 @@ impl Node for PoseGenerator {
             self.commands,
             self.last
         )
+    }
+    fn on_start(&mut self, ctx: &mut Context<'_>) -> Result<(), NodeError> {
+        self.on_start_or_restart(ctx)
     }
     fn on_message(&mut self, ctx: &mut Context<'_>, input: GeneratorInput) -> Result<(), NodeError> {
         match input {

@@ -509,7 +509,21 @@ impl SessionSpec {
 
     /// Where the demonstrator's progress line goes in lockstep (`cdsp lab` shows it).
     pub fn status_file(&self) -> PathBuf {
-        self.out.join("logs").join("demonstrator.status")
+        self.node_status_file(LabNode::Demonstrator)
+    }
+
+    /// Where `node`'s latest heartbeat status goes in lockstep (`OUT/logs/<node>.status`): a
+    /// supervisor, or a test, follows a node's progress without joining the session URL.
+    pub fn node_status_file(&self, node: LabNode) -> PathBuf {
+        self.out.join("logs").join(format!("{}.status", node.name()))
+    }
+
+    /// Where `node` keeps what it needs to resume after a restart within this session
+    /// (`OUT/state/<node>`: the trainer's journal of accepted requests, the generator's start
+    /// marker). Not part of the node's settings: a replayed node keeps no state. `cdsp lab`
+    /// empties `OUT/state` when a session starts.
+    pub fn state_dir(&self, node: LabNode) -> PathBuf {
+        self.out.join("state").join(node.name())
     }
 
     /// How `node`'s binary runs it: URL, seed, executor, heartbeat.
@@ -529,7 +543,7 @@ impl SessionSpec {
             mode,
             heartbeat_us: heartbeat * 1000,
             ack_timeout: Duration::from_secs_f64(self.lcm.ack_timeout_s),
-            status_file: (lockstep && node == LabNode::Demonstrator).then(|| self.status_file()),
+            status_file: (lockstep && node != LabNode::BaxterDriver).then(|| self.node_status_file(node)),
             ..ShellOptions::default()
         })
     }

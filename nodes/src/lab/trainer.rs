@@ -10,7 +10,12 @@
 //! model). A model whose certificate fails (its settling bound included), or whose file cannot be
 //! written, is never published: the status is FAILED with the reason. Too few demonstrations, an unknown task or a bad request give FAILED with a
 //! message; the node keeps running.
+//!
+//! With a journal ([`Trainer::with_journal`], what the lab's binaries use) an accepted request is
+//! on disk before it is answered "queued", and a trainer restarted during a session resumes: it
+//! re-reads its demo store and answers every journaled request ([`super::journal`]).
 
+use super::journal::Journal;
 use super::registry as reg;
 use crate::runtime::{Context, Node, TimerId};
 use crate::NodeError;
@@ -19,7 +24,7 @@ use learner::orientation::Settling;
 use learner::pose::{PoseDemo, PoseModel, PoseOptions};
 use learner::quat::Quat;
 use std::collections::{BTreeMap, VecDeque};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Fewer demonstrations than this cannot be trained on.
 pub const MIN_DEMOS: usize = 2;
@@ -113,6 +118,12 @@ pub struct Trainer {
     collapsed: u64,
     skipped_files: Vec<String>,
     last: String,
+    /// The journal file of accepted requests (None: requests are kept in memory only).
+    journal: Option<PathBuf>,
+    /// Requests trained again after a restart (in the journal).
+    retrained: u64,
+    /// A request was answered since the journal was written.
+    journal_stale: bool,
 }
 
 impl Trainer {
@@ -160,6 +171,9 @@ impl Trainer {
             collapsed: 0,
             skipped_files: Vec::new(),
             last: String::new(),
+            journal: None,
+            retrained: 0,
+            journal_stale: false,
         };
         for d in demos {
             if let Err(e) = t.index(d, None) {
@@ -167,6 +181,62 @@ impl Trainer {
             }
         }
         t
+    }
+
+    /// Journals accepted requests in `dir` ([`super::journal`]); finding a journal there at start
+    /// makes this trainer resume the session it was restarted in.
+    pub fn with_journal(mut self, dir: &Path) -> Self {
+        self.journal = Some(dir.join(super::journal::JOURNAL_FILE));
+        self
+    }
+
+    /// Writes the journal: the queue as it stands.
+    fn write_journal(&self, ctx: &mut Context<'_>) -> Result<(), NodeError> {
+        let Some(path) = &self.journal else { return Ok(()) };
+        let j = Journal {
+            requests: self.queue.iter().map(|q| (q.req.clone(), q.waiters.clone())).collect(),
+            retrained: self.retrained,
+        };
+        ctx.persist(path.clone(), j.to_bytes())
+    }
+
+    /// At start: a journal left by this trainer's previous run means a restart within the session:
+    /// the demonstrations received before are re-read from the demo store and the journaled
+    /// requests queued again. Otherwise the (empty) journal is written, to mark the start.
+    fn resume(&mut self, ctx: &mut Context<'_>) -> Result<(), NodeError> {
+        let Some(path) = self.journal.clone() else { return Ok(()) };
+        if !path.exists() {
+            return self.write_journal(ctx);
+        }
+        let j = Journal::parse(&path, &ctx.load(&path)?)?;
+        if let Some(store) = self.cfg.demo_store.clone() {
+            let tasks = std::fs::read_dir(&store).into_iter().flatten().flatten();
+            let mut names: Vec<String> = tasks
+                .filter(|e| e.path().is_dir())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|t| crate::names::check_name("task", t).is_ok())
+                .collect();
+            names.sort();
+            for task in names {
+                let loaded = super::demo_logger::load_dir(&store, &task)?;
+                for (file, demo) in loaded.demos {
+                    if let Err(e) = self.index(demo, Some(file)) {
+                        tracing::warn!("demo store: skipped: {e}");
+                    }
+                }
+                for e in loaded.skipped {
+                    tracing::warn!("demo store: skipped {e}");
+                    self.skipped_files.push(e.to_string());
+                }
+            }
+        }
+        self.retrained = j.retrained + j.requests.len() as u64;
+        for (req, waiters) in j.requests {
+            self.queue.push_back(Queued { req, waiters });
+        }
+        self.last = format!("restarted: {} journaled request(s) to train again", self.queue.len());
+        tracing::warn!("{}", self.last);
+        self.write_journal(ctx)
     }
 
     /// Files of the dataset that could not be read at start (each with why).
@@ -261,6 +331,11 @@ impl Trainer {
                 self.collapsed += 1;
                 let msg = format!("queued: training {:?} (as request {})", r.task, q.req.request_id);
                 q.waiters.push(r.request_id);
+                if let Err(e) = self.write_journal(ctx) {
+                    self.queue.iter_mut().for_each(|q| q.waiters.retain(|&w| w != r.request_id));
+                    self.failed += 1;
+                    return refuse(ctx, format!("not accepted: {e}"));
+                }
                 let st = Self::status(&r, now, cdsp::TrainStatus::TRAINING, 0.0, msg, String::new());
                 return ctx.publish(&reg::TRAIN_STATUS, &st);
             }
@@ -271,9 +346,14 @@ impl Trainer {
         }
         let msg = format!("queued: training {:?}", r.task);
         let st = Self::status(&r, now, cdsp::TrainStatus::TRAINING, 0.0, msg, String::new());
-        ctx.publish(&reg::TRAIN_STATUS, &st)?;
-        self.queue.push_back(Queued { waiters: vec![r.request_id], req: r });
-        Ok(())
+        // On disk before it is answered: an accepted request survives a restart.
+        self.queue.push_back(Queued { waiters: vec![r.request_id], req: r.clone() });
+        if let Err(e) = self.write_journal(ctx) {
+            self.queue.pop_back();
+            self.failed += 1;
+            return refuse(ctx, format!("not accepted: {e}"));
+        }
+        ctx.publish(&reg::TRAIN_STATUS, &st)
     }
 
     /// The demonstration ids a request trains on, or why it cannot train.
@@ -460,7 +540,13 @@ impl Node for Trainer {
         if !self.skipped_files.is_empty() {
             s += &format!("; {} dataset file(s) skipped", self.skipped_files.len());
         }
+        if self.retrained > 0 {
+            s += &format!("; retrained {} after a restart", self.retrained);
+        }
         format!("{s}; {}", self.last)
+    }
+    fn on_start(&mut self, ctx: &mut Context<'_>) -> Result<(), NodeError> {
+        self.resume(ctx)
     }
     fn on_message(&mut self, ctx: &mut Context<'_>, input: TrainerInput) -> Result<(), NodeError> {
         match input {
@@ -469,10 +555,20 @@ impl Node for Trainer {
         }
     }
     fn on_timer(&mut self, ctx: &mut Context<'_>, _id: TimerId) -> Result<(), NodeError> {
+        if std::mem::take(&mut self.journal_stale) {
+            if let Err(e) = self.write_journal(ctx) {
+                tracing::warn!(
+                    "the journal was not updated (a restart would train an answered request again): {e}"
+                );
+            }
+        }
         if self.queue.is_empty() {
             return Ok(());
         }
         let Some(Queued { req, waiters }) = self.queue.pop_front() else { return Ok(()) };
+        // The request stays in the journal until its answer has gone out: the journal is
+        // rewritten at the next timer, after the executor published this handler's outputs.
+        self.journal_stale = true;
         match self.train_persist_publish(ctx, &req) {
             Ok((model, hash)) => {
                 self.trained += 1;
@@ -660,6 +756,42 @@ mod tests {
         assert_eq!(busy.len(), 1, "{answers:?}");
         assert_eq!(busy[0].state, cdsp::TrainStatus::FAILED);
         assert!(h.node().status().contains("queued 8 busy 1 collapsed 4"), "{}", h.node().status());
+    }
+
+    #[test]
+    fn an_accepted_request_is_journaled_before_its_answer_and_resumed_after_a_restart() {
+        let dir = tempfile::tempdir().unwrap();
+        let (store, state) = (dir.path().join("store"), dir.path().join("state"));
+        let cfg = TrainerConfig { models: None, demo_store: Some(store.clone()), ..TrainerConfig::default() };
+        let trainer = || Trainer::from_config(cfg.clone()).unwrap().with_journal(&state);
+        let journal = || Journal::parse(Path::new("j"), &std::fs::read(state.join("journal.json")).unwrap());
+        let mut h = NodeHost::new(trainer(), 1);
+        h.advance_to(0);
+        assert_eq!(journal().unwrap(), Journal::default(), "the start is marked");
+        for id in [1, 2] {
+            h.deliver(0, reg::DEMONSTRATION.name(), &demo("pouring", id).encode().unwrap());
+        }
+        let req = cdsp::TrainRequest { request_id: 5, task: "pouring".into(), ..Default::default() };
+        let out = h.deliver(1, reg::TRAIN_REQUEST.name(), &req.encode().unwrap());
+        assert_eq!(statuses(&out)[0].state, cdsp::TrainStatus::TRAINING);
+        assert_eq!(journal().unwrap().requests, vec![(req.clone(), vec![5])], "on disk with its answer");
+        // Killed before it trained: a new trainer finds the journal, the demos and the request.
+        drop(h);
+        let mut again = NodeHost::new(trainer(), 1);
+        again.advance_to(5);
+        let status = again.node().status();
+        assert!(status.contains("pouring: 2 demos") && status.contains("queued 1"), "{status}");
+        assert!(status.contains("retrained 1 after a restart"), "{status}");
+        assert_eq!(journal().unwrap().retrained, 1);
+        // Its duplicate (the requester asking again) collapses into the journaled one.
+        let dup = again.deliver(6, reg::TRAIN_REQUEST.name(), &req.encode().unwrap());
+        assert!(statuses(&dup).is_empty(), "{:?}", statuses(&dup));
+        // A damaged journal is an error naming it, not a silent fresh start.
+        drop(again);
+        std::fs::write(state.join("journal.json"), b"{").unwrap();
+        let mut broken = NodeHost::new(trainer(), 1);
+        broken.advance_to(0);
+        assert!(broken.last_error().unwrap().contains("journal.json"), "{:?}", broken.last_error());
     }
 
     #[test]

@@ -24,6 +24,7 @@
 //! binary with `--spec DIR/session.toml`, so the nodes take their settings and seeds from it.
 
 use super::lab_hosts::Placement;
+use super::lab_supervise::{restart_costs, Supervised, MAX_RESTARTS};
 use anyhow::{bail, Context as _};
 use lcmtypes::{cdsp, LcmMessage};
 use nodes::lab::demonstrator::{summarize, TaskReport};
@@ -143,9 +144,9 @@ impl LabArgs {
     }
 }
 
-struct Proc {
-    name: String,
-    child: Child,
+pub(crate) struct Proc {
+    pub(crate) name: String,
+    pub(crate) child: Child,
 }
 
 impl Drop for Proc {
@@ -167,7 +168,25 @@ impl Drop for Proc {
 }
 
 fn spawn(mut cmd: Command, name: &str, logs: &Path) -> anyhow::Result<Proc> {
-    let log = std::fs::File::create(logs.join(format!("{name}.log")))?;
+    spawn_logging(&mut cmd, name, logs, false)
+}
+
+/// Starts `cmd` with its stderr into `logs/<name>.log` (appended to, for a restart).
+pub(crate) fn spawn_logging(
+    cmd: &mut Command,
+    name: &str,
+    logs: &Path,
+    append: bool,
+) -> anyhow::Result<Proc> {
+    let path = logs.join(format!("{name}.log"));
+    let log = if append {
+        use std::io::Write as _;
+        let mut f = std::fs::OpenOptions::new().append(true).create(true).open(&path)?;
+        writeln!(f, "--- cdsp lab: {name} restarted ---")?;
+        f
+    } else {
+        std::fs::File::create(&path)?
+    };
     let child = cmd
         .stdout(Stdio::null())
         .stderr(log)
@@ -258,7 +277,10 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
     let demos_dir = spec.demo_logger_config().dataset;
     let models_dir = spec.trainer_config().models;
     let store = spec.trainer_config().demo_store;
-    for d in [demos_dir.clone(), models_dir.clone(), store, Some(out.join("plots"))].into_iter().flatten() {
+    let state = Some(out.join("state"));
+    for d in
+        [demos_dir.clone(), models_dir.clone(), store, Some(out.join("plots")), state].into_iter().flatten()
+    {
         let _ = std::fs::remove_dir_all(d);
     }
     let status_file = spec.status_file();
@@ -336,26 +358,29 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
     // 2. The nodes, each with the spec; the driver (the lockstep master) last.
     let mut procs = Vec::new();
     let mut driver = None;
-    for &node in &placement.nodes {
+    let node_command = |node: LabNode| {
         let mut cmd = placement.command(spec.host(node), bin_dir.join(node.name()));
         cmd.arg("--spec").arg(&spec_file);
-        let p = spawn(cmd, node.name(), &logs)?;
+        cmd
+    };
+    for &node in &placement.nodes {
+        let p = spawn(node_command(node), node.name(), &logs)?;
         if node == LabNode::BaxterDriver {
             driver = Some(p);
         } else {
-            procs.push(p);
+            procs.push(Supervised::new(node, p));
         }
     }
     let Some(mut driver) = driver else {
         // Another machine runs the driver: supervise this machine's nodes until they end.
         eprintln!("cdsp lab: the driver runs on {}; waiting for this machine's nodes", spec.logger_host());
         for p in procs.iter_mut() {
-            let s = p.child.wait()?;
+            let s = p.proc.child.wait()?;
             if !s.success() {
                 bail!(
                     "node {} exited with {s}; see {}",
-                    p.name,
-                    logs.join(format!("{}.log", p.name)).display()
+                    p.proc.name,
+                    logs.join(format!("{}.log", p.proc.name)).display()
                 );
             }
         }
@@ -400,19 +425,32 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
             break s;
         }
         for p in procs.iter_mut() {
-            if let Some(s) = p.child.try_wait()? {
+            if p.finished {
+                continue;
+            }
+            if let Some(s) = p.proc.child.try_wait()? {
                 // A live driver refuses SESSION_END (anyone on the group could send it): when
                 // the demonstrator is done, the supervisor stops the driver itself.
-                if realtime && s.success() && p.name == LabNode::Demonstrator.name() {
+                if realtime && s.success() && p.node == LabNode::Demonstrator {
                     // SAFETY: kill(2) on our own child; SIGTERM stops a node cleanly.
                     unsafe { libc::kill(driver.child.id() as i32, libc::SIGTERM) };
                 }
-                if !s.success() {
+                if s.success() {
+                    p.finished = true;
+                } else if p.may_restart() {
+                    bar.println(format!(
+                        "cdsp lab: {} exited with {s}; restarting it ({} of at most {MAX_RESTARTS})",
+                        p.proc.name,
+                        p.restarts + 1
+                    ));
+                    p.restart(spawn_logging(&mut node_command(p.node), p.node.name(), &logs, true)?);
+                } else {
                     bar.finish_and_clear();
                     bail!(
-                        "node {} exited with {s}; see {}",
-                        p.name,
-                        logs.join(format!("{}.log", p.name)).display()
+                        "node {} exited with {s}{}; see {}",
+                        p.proc.name,
+                        p.gave_up(),
+                        logs.join(format!("{}.log", p.proc.name)).display()
                     );
                 }
             }
@@ -424,12 +462,13 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
     }
     // Followers end with the session in lockstep; live nodes are stopped.
     let end = Instant::now() + Duration::from_secs(10);
-    while procs.iter_mut().any(|p| matches!(p.child.try_wait(), Ok(None)))
+    while procs.iter_mut().any(|p| matches!(p.proc.child.try_wait(), Ok(None)))
         && Instant::now() < end
         && !realtime
     {
         std::thread::sleep(Duration::from_millis(50));
     }
+    let restarts: BTreeMap<LabNode, u32> = procs.iter().map(|p| (p.node, p.restarts)).collect();
     drop(procs);
     std::thread::sleep(Duration::from_millis(300));
     if let Some(logger) = &mut logger {
@@ -457,13 +496,20 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
     let wall = wall0.elapsed().as_secs_f64();
     // What the lockstep re-sent over lossy links, from lcm-logger's log of the session URL.
     let resent = if logger.is_some() { resent_counts(&log_path)? } else { BTreeMap::new() };
-    let report = serde_json::json!({
+    let mut report = serde_json::json!({
         "seed": spec.seed,
         "mode": if realtime { "realtime" } else { "lockstep" },
         "tasks": reports.iter().map(summarize).collect::<Vec<_>>(),
         "resent": resent,
         "wall_seconds": wall,
     });
+    // Only a session with a restart (or a lost recording) says what it cost: a session without
+    // one reports exactly what it always did.
+    let journal = spec.state_dir(LabNode::Trainer).join(nodes::lab::journal::JOURNAL_FILE);
+    let costs = restart_costs(&restarts, &raw["restart_costs"], &journal);
+    if !costs.is_empty() {
+        report["restarts"] = serde_json::json!(costs);
+    }
     std::fs::write(out.join("report.json"), serde_json::to_string_pretty(&report)?)?;
     let md = report_md(&report, &spec);
     std::fs::write(out.join("report.md"), &md)?;
@@ -575,6 +621,12 @@ fn report_md(r: &serde_json::Value, a: &SessionSpec) -> String {
         s += "\nRe-sent over lossy links (messages per channel; SIM_CLOCK: repeated clocks): ";
         s += &resent.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", ");
         s += ".\n";
+    }
+    let restarts = super::lab_supervise::describe(&r["restarts"]);
+    if !restarts.is_empty() {
+        s += "\nRestarted nodes and what it cost:\n\n";
+        s += &restarts.join("\n");
+        s += "\n";
     }
     let fails: Vec<String> = r["tasks"]
         .as_array()

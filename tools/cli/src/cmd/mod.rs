@@ -9,6 +9,7 @@ pub mod doctor_checks;
 pub mod lab;
 pub mod lab_hosts;
 pub mod lab_plots;
+pub mod lab_supervise;
 pub mod lab_systemd;
 pub mod lcm;
 pub mod log;
