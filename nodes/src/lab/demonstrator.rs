@@ -137,9 +137,8 @@ enum Step {
         task: usize,
         idx: usize,
         target: Pose,
-        /// The target as planned (a goal change moves `target`), its start pose and joints, and
-        /// how often it was repeated: what a repetition starts from.
-        planned: (Pose, JointVector, u32),
+        /// What a repetition starts from.
+        planned: Box<Planned>,
         start: Pose,
         t0: Option<i64>,
         limit_hit: bool,
@@ -171,7 +170,7 @@ pub struct Demonstrator {
     done: bool,
     note: String,
     /// Each demonstration's start joints and path, to record it again.
-    demo_plans: BTreeMap<(usize, i64), (JointVector, Vec<(f64, Pose)>)>,
+    demo_plans: BTreeMap<(usize, i64), DemoPlan>,
     /// Recordings stopped and when, until their `DEMONSTRATION` arrives.
     stopped: Vec<(usize, i64, i64)>,
     /// How often each demonstration was recorded.
@@ -183,6 +182,18 @@ pub struct Demonstrator {
     /// The trainer started again while a request waited for its answer.
     trainer_restarted: bool,
     costs: RestartCosts,
+}
+
+/// A demonstration as planned: the start joints and the hand's path.
+type DemoPlan = (JointVector, Vec<(f64, Pose)>);
+
+/// A trial as planned: its target (a goal change moves the step's), its start joints, and how
+/// often it was repeated.
+#[derive(Debug, Clone, Copy)]
+struct Planned {
+    target: Pose,
+    q: JointVector,
+    repeats: u32,
 }
 
 /// What restarts of other nodes cost the session (all zero without one).
@@ -227,7 +238,7 @@ impl Step {
             task,
             idx,
             target,
-            planned: (target, q, repeats),
+            planned: Box::new(Planned { target, q, repeats }),
             start,
             t0: None,
             limit_hit: false,
@@ -508,9 +519,11 @@ impl Demonstrator {
                     self.costs.resent_train_requests += 1;
                 }
             }
-            Some(&Step::Trial { task, idx, planned: (target, q, n), start, t0: Some(_), .. })
-                if std::mem::take(&mut self.generator_restarted) && n + 1 < MAX_ATTEMPTS =>
+            Some(Step::Trial { task, idx, planned, start, t0: Some(_), .. })
+                if std::mem::take(&mut self.generator_restarted) && planned.repeats + 1 < MAX_ATTEMPTS =>
             {
+                let (task, idx, start) = (*task, *idx, *start);
+                let Planned { target, q, repeats: n } = **planned;
                 self.steps.pop_front();
                 self.steps.push_front(Step::trial(task, idx, target, start, q, n + 1));
                 self.steps.push_front(Step::MoveTo { target: q, deadline: FAR, started: false });
