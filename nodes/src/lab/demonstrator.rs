@@ -12,10 +12,10 @@
 //! What a node's restart costs is made good here (none of it happens in a session without one):
 //! a demonstration whose recording never came back as a `DEMONSTRATION` (the demo logger died
 //! during it) is recorded again, from the same start along the same path, before the task is
-//! trained, or, if it was the last one, after, and the task trained again; a trial during
-//! which the generator started again (its `CONFIG_POSE_GENERATOR` arrives mid-trial: its plan is
-//! gone) is repeated from its start; a training request still unanswered when the trainer starts
-//! again is asked again (a request it had accepted is in its journal and collapses into it). The
+//! trained, or, if it was the last one, after, and the task trained again; a trial whose plan
+//! the generator lost in a restart (its `PLAN_STATUS` FAILED begins
+//! [`super::generator::LOST_IN_RESTART`]) is repeated from its start. (A trainer's restart costs
+//! the demonstrator nothing: the trainer answers what it had accepted from its journal.) The
 //! report counts each (`restart_costs`).
 
 use super::driver::NEUTRAL;
@@ -177,10 +177,8 @@ pub struct Demonstrator {
     recordings: BTreeMap<(usize, i64), u32>,
     /// (task, id) of every `DEMONSTRATION` received.
     received: BTreeSet<(String, i64)>,
-    /// The generator started again during the current trial.
+    /// The generator lost the current trial's plan in a restart.
     generator_restarted: bool,
-    /// The trainer started again while a request waited for its answer.
-    trainer_restarted: bool,
     costs: RestartCosts,
 }
 
@@ -205,8 +203,6 @@ pub struct RestartCosts {
     pub repeated_trials: u64,
     /// Trainings asked for again after re-recorded demonstrations.
     pub retrainings: u64,
-    /// Training requests sent again to a restarted trainer.
-    pub resent_train_requests: u64,
 }
 
 impl RestartCosts {
@@ -264,10 +260,6 @@ crate::node_input! {
         PlanStatus(cdsp::PlanStatus) = reg::PLAN_STATUS,
         /// Saved demonstrations (counted in the report).
         Demonstration(cdsp::Demonstration) = reg::DEMONSTRATION,
-        /// The generator's settings: seen mid-trial, the generator started again.
-        GeneratorConfig(cdsp::NodeConfig) = reg::CONFIG_POSE_GENERATOR,
-        /// The trainer's settings: seen while a request waits, the trainer started again.
-        TrainerConfig(cdsp::NodeConfig) = reg::CONFIG_TRAINER,
     }
 }
 
@@ -330,7 +322,6 @@ impl Demonstrator {
             recordings: BTreeMap::new(),
             received: BTreeSet::new(),
             generator_restarted: false,
-            trainer_restarted: false,
             costs: RestartCosts::default(),
         })
     }
@@ -484,7 +475,7 @@ impl Demonstrator {
     }
 
     /// What another node's restart costs, made good before the script goes on: lost recordings
-    /// recorded again (and the task trained again), a trial repeated, a request asked again.
+    /// recorded again (and the task trained again), a trial repeated.
     /// Returns true when it changed the script (the new front step starts at the next tick).
     fn make_good(&mut self, ctx: &mut Context<'_>) -> Result<bool, NodeError> {
         let now = ctx.now();
@@ -512,11 +503,6 @@ impl Demonstrator {
                     self.re_record(task, &lost);
                     self.costs.retrainings += 1;
                     return Ok(true);
-                }
-                if std::mem::take(&mut self.trainer_restarted) && !answered {
-                    let r = self.train_request(now, task, attempt);
-                    Self::publish(ctx, &reg::TRAIN_REQUEST, &r)?;
-                    self.costs.resent_train_requests += 1;
                 }
             }
             Some(Step::Trial { task, idx, planned, start, t0: Some(_), .. })
@@ -621,7 +607,6 @@ impl Demonstrator {
                     *sent = true;
                     *deadline = now + 600_000_000;
                     self.train_status = None;
-                    self.trainer_restarted = false;
                     let (task, attempt) = (*task, *attempt);
                     let r = self.train_request(now, task, attempt);
                     Self::publish(ctx, &reg::TRAIN_REQUEST, &r)?;
@@ -822,18 +807,17 @@ impl Node for Demonstrator {
                     self.train_status = Some(s);
                 }
             }
-            DemonstratorInput::GeneratorConfig(_) => {
-                if matches!(self.steps.front(), Some(Step::Trial { t0: Some(_), .. })) {
-                    self.generator_restarted = true;
-                }
-            }
-            DemonstratorInput::TrainerConfig(_) => {
-                if matches!(self.steps.front(), Some(Step::Train { sent: true, .. })) {
-                    self.trainer_restarted = true;
-                }
-            }
+
             DemonstratorInput::PlanStatus(s) => {
-                if s.state != cdsp::PlanStatus::RUNNING && s.plan_id == self.next_plan_id {
+                let lost = s.state == cdsp::PlanStatus::FAILED
+                    && s.message.starts_with(super::generator::LOST_IN_RESTART);
+                if lost {
+                    if s.plan_id == self.next_plan_id
+                        && matches!(self.steps.front(), Some(Step::Trial { t0: Some(_), .. }))
+                    {
+                        self.generator_restarted = true;
+                    }
+                } else if s.state != cdsp::PlanStatus::RUNNING && s.plan_id == self.next_plan_id {
                     self.plan_status = Some(s);
                 }
             }

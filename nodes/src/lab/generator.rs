@@ -10,9 +10,10 @@
 //! final errors, or FAILED and why (no model for the task, bad goal, timeout); RUNNING is meant
 //! at 2 Hz but never sent (see `on_endpoint`).
 //!
-//! Restarted within a session ([`PoseGenerator::with_restart`]: a start marker in its state
-//! directory), it reloads the models the trainer persisted; the plan it was running is gone, and
-//! the demonstrator, seeing the generator's configuration again mid-trial, repeats the trial.
+//! Restarted within a session ([`PoseGenerator::with_restart`]: the file in its state directory
+//! that marks its start and names the plan it last accepted), it reloads the models the trainer
+//! persisted and answers that plan FAILED with a message starting [`LOST_IN_RESTART`]: the
+//! demonstrator repeats such a trial instead of counting it failed.
 
 use super::registry as reg;
 use super::{quat, vec3};
@@ -91,8 +92,12 @@ struct Restart {
     tasks: Vec<String>,
 }
 
-/// The start marker's file name in the generator's state directory.
+/// The start marker's file name in the generator's state directory (it also holds the id and
+/// task of the last plan accepted).
 pub const START_MARKER: &str = "started.json";
+
+/// How the `PLAN_STATUS` FAILED message of a plan lost in a restart begins.
+pub const LOST_IN_RESTART: &str = "lost: the generator restarted during this plan";
 
 crate::node_input! {
     /// What the generator receives.
@@ -146,10 +151,30 @@ impl PoseGenerator {
         self
     }
 
+    /// Records the plan accepted last in the start marker (nothing without one).
+    fn mark_plan(&self, ctx: &mut Context<'_>, id: i64, task: &str) -> Result<(), NodeError> {
+        let Some(r) = &self.restart else { return Ok(()) };
+        let v = serde_json::json!({ "plan_id": id, "task": task, "arm": self.cfg.arm });
+        ctx.persist(r.marker.clone(), v.to_string().into_bytes())
+    }
+
     fn on_start_or_restart(&mut self, ctx: &mut Context<'_>) -> Result<(), NodeError> {
         let Some(r) = &self.restart else { return Ok(()) };
         if !r.marker.exists() {
             return ctx.persist(r.marker.clone(), b"{}".to_vec());
+        }
+        let marker: serde_json::Value = serde_json::from_slice(&ctx.load(&r.marker)?).unwrap_or_default();
+        if let (Some(id), Some(task)) = (marker["plan_id"].as_i64(), marker["task"].as_str()) {
+            let st = cdsp::PlanStatus {
+                utime: ctx.now(),
+                plan_id: id,
+                task: task.into(),
+                arm: self.cfg.arm.clone(),
+                state: cdsp::PlanStatus::FAILED,
+                message: format!("{LOST_IN_RESTART} (if it was still running)"),
+                ..Default::default()
+            };
+            ctx.publish(&reg::PLAN_STATUS, &st)?;
         }
         let mut loaded = Vec::new();
         for task in r.tasks.clone() {
@@ -228,6 +253,9 @@ impl PoseGenerator {
         } else {
             None
         };
+        if self.plan.as_ref().is_none_or(|p| p.id != r.plan_id) {
+            self.mark_plan(ctx, r.plan_id, &r.task)?;
+        }
         // A new goal mid-motion keeps the current angular velocity: the motion stays smooth.
         let omega = self.plan.as_ref().map_or(Vector3::zeros(), |p| p.omega);
         self.plan = Some(Plan {

@@ -33,8 +33,8 @@
 //! | `HEARTBEAT_SESSION_RECORDER` | heartbeat_t | session_recorder | – | every 1 s | stream |
 //! | `CONFIG_BAXTER_DRIVER` | node_config_t | baxter_driver | – | once at start | reliable |
 //! | `CONFIG_DEMO_LOGGER` | node_config_t | demo_logger | – | once at start | reliable |
-//! | `CONFIG_TRAINER` | node_config_t | trainer | demonstrator | once at start | reliable |
-//! | `CONFIG_POSE_GENERATOR` | node_config_t | pose_generator | demonstrator | once at start | reliable |
+//! | `CONFIG_TRAINER` | node_config_t | trainer | – | once at start | reliable |
+//! | `CONFIG_POSE_GENERATOR` | node_config_t | pose_generator | – | once at start | reliable |
 //! | `CONFIG_DEMONSTRATOR` | node_config_t | demonstrator | – | once at start | reliable |
 //! | `CONFIG_SESSION_RECORDER` | node_config_t | session_recorder | – | once at start | reliable |
 //! | `SIM_CLOCK` | sim_clock_t | lockstep master | lockstep followers | every 10 ms while a lockstep session runs | reliable |

@@ -289,11 +289,11 @@ registry! {
     "Settings of the demo logger."
     CONFIG_DEMO_LOGGER: cdsp::NodeConfig, from [N(DemoLogger)], to [],
         Rate::AtStart, Reliable, Session, recorded: true;
-    "Settings of the trainer (the demonstrator takes one mid-session as a restart)."
-    CONFIG_TRAINER: cdsp::NodeConfig, from [N(Trainer)], to [N(Demonstrator)],
+    "Settings of the trainer."
+    CONFIG_TRAINER: cdsp::NodeConfig, from [N(Trainer)], to [],
         Rate::AtStart, Reliable, Session, recorded: true;
-    "Settings of the generator (the demonstrator takes one mid-trial as a restart)."
-    CONFIG_POSE_GENERATOR: cdsp::NodeConfig, from [N(PoseGenerator)], to [N(Demonstrator)],
+    "Settings of the generator."
+    CONFIG_POSE_GENERATOR: cdsp::NodeConfig, from [N(PoseGenerator)], to [],
         Rate::AtStart, Reliable, Session, recorded: true;
     "Settings of the demonstrator (the session's tasks, demos, trials, seed)."
     CONFIG_DEMONSTRATOR: cdsp::NodeConfig, from [N(Demonstrator)], to [],

@@ -4,7 +4,7 @@
 //!
 //! Resuming is the nodes' own work: the trainer answers the requests of its journal and re-reads
 //! its demo store, the generator reloads the persisted models, the demonstrator re-records lost
-//! demonstrations and repeats a trial whose plan was lost; in lockstep a restarted follower joins
+//! demonstrations and repeats a trial whose plan was lost in a restart; in lockstep a restarted follower joins
 //! the running session at the tick the driver is waiting on (the driver repeats that tick's
 //! clock until every follower answers, for `lcm.ack_timeout_s`). The driver (it owns the
 //! simulated world), the demonstrator (it owns the session's script) and the session recorder
@@ -69,8 +69,8 @@ impl Supervised {
 
 /// `report.json`'s `restarts`: per node that was restarted or whose restart cost something, its
 /// restarts and the costs. `demonstrator` is the `restart_costs` of the demonstrator's results
-/// (re-recorded demonstrations are the demo logger's, repeated trials the generator's,
-/// re-sent requests the trainer's), `journal` the trainer's journal (requests trained again).
+/// (re-recorded demonstrations are the demo logger's, repeated trials the generator's),
+/// `journal` the trainer's journal (requests trained again).
 /// Empty for a session without a restart.
 pub fn restart_costs(
     restarts: &BTreeMap<LabNode, u32>,
@@ -95,7 +95,6 @@ pub fn restart_costs(
     put(LabNode::DemoLogger, "retrainings", cost("retrainings"));
     put(LabNode::PoseGenerator, "repeated_trials", cost("repeated_trials"));
     put(LabNode::Trainer, "retrained_requests", retrained);
-    put(LabNode::Trainer, "resent_train_requests", cost("resent_train_requests"));
     out
 }
 
