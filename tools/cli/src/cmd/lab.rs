@@ -22,6 +22,9 @@
 //! `tools/lab` runs), `--spec FILE` runs another, and every other flag edits the spec it runs.
 //! `cdsp lab` writes the spec it ran, with its port, to `DIR/session.toml` and starts every node
 //! binary with `--spec DIR/session.toml`, so the nodes take their settings and seeds from it.
+//!
+//! A trainer, demo logger or generator that dies during the session is started again
+//! ([`super::lab_supervise`]) and resumes it; `report.json` then says what the restarts cost.
 
 use super::lab_hosts::Placement;
 use super::lab_supervise::{restart_costs, Supervised, MAX_RESTARTS};
