@@ -15,6 +15,11 @@
 //! reference and ω and is followed smoothly. `PLAN_STATUS` reports CONVERGED with the
 //! final errors, or FAILED and why (no model for the task, bad goal, timeout); RUNNING is meant
 //! at 2 Hz but never sent (see `on_endpoint`).
+//!
+//! Restarted within a session ([`PoseGenerator::with_restart`]: the file in its state directory
+//! that marks its start and names the plan it last accepted), it reloads the models the trainer
+//! persisted and answers that plan FAILED with a message starting [`LOST_IN_RESTART`]: the
+//! demonstrator repeats such a trial instead of counting it failed.
 
 use super::registry as reg;
 use super::{quat, vec3};
@@ -93,7 +98,22 @@ pub struct PoseGenerator {
     plan: Option<Plan>,
     commands: u64,
     last: String,
+    restart: Option<Restart>,
 }
+
+/// Where a restarted generator finds its way back: its start marker and the trainer's models.
+struct Restart {
+    marker: std::path::PathBuf,
+    models: std::path::PathBuf,
+    tasks: Vec<String>,
+}
+
+/// The start marker's file name in the generator's state directory (it also holds the id and
+/// task of the last plan accepted).
+pub const START_MARKER: &str = "started.json";
+
+/// How the `PLAN_STATUS` FAILED message of a plan lost in a restart begins.
+pub const LOST_IN_RESTART: &str = "lost: the generator restarted during this plan";
 
 crate::node_input! {
     /// What the generator receives.
@@ -131,7 +151,62 @@ fn status_msg(
 impl PoseGenerator {
     /// A generator with no models yet.
     pub fn new(cfg: GeneratorConfig) -> Self {
-        Self { cfg, models: BTreeMap::new(), plan: None, commands: 0, last: String::new() }
+        Self { cfg, models: BTreeMap::new(), plan: None, commands: 0, last: String::new(), restart: None }
+    }
+
+    /// Marks its start in `state` ([`START_MARKER`]); started again with the marker there (a
+    /// restart within the session), it loads the models of `tasks` persisted in `models`.
+    pub fn with_restart(
+        mut self,
+        state: &std::path::Path,
+        models: &std::path::Path,
+        tasks: &[String],
+    ) -> Self {
+        self.restart =
+            Some(Restart { marker: state.join(START_MARKER), models: models.into(), tasks: tasks.to_vec() });
+        self
+    }
+
+    /// Records the plan accepted last in the start marker (nothing without one).
+    fn mark_plan(&self, ctx: &mut Context<'_>, id: i64, task: &str) -> Result<(), NodeError> {
+        let Some(r) = &self.restart else { return Ok(()) };
+        let v = serde_json::json!({ "plan_id": id, "task": task, "arm": self.cfg.arm });
+        ctx.persist(r.marker.clone(), v.to_string().into_bytes())
+    }
+
+    fn on_start_or_restart(&mut self, ctx: &mut Context<'_>) -> Result<(), NodeError> {
+        let Some(r) = &self.restart else { return Ok(()) };
+        if !r.marker.exists() {
+            return ctx.persist(r.marker.clone(), b"{}".to_vec());
+        }
+        let marker: serde_json::Value = serde_json::from_slice(&ctx.load(&r.marker)?).unwrap_or_default();
+        if let (Some(id), Some(task)) = (marker["plan_id"].as_i64(), marker["task"].as_str()) {
+            let st = cdsp::PlanStatus {
+                utime: ctx.now(),
+                plan_id: id,
+                task: task.into(),
+                arm: self.cfg.arm.clone(),
+                state: cdsp::PlanStatus::FAILED,
+                message: format!("{LOST_IN_RESTART} (if it was still running)"),
+                ..Default::default()
+            };
+            ctx.publish(&reg::PLAN_STATUS, &st)?;
+        }
+        let mut loaded = Vec::new();
+        for task in r.tasks.clone() {
+            let path = crate::names::json_under(&r.models, "task", &task)?;
+            if !path.exists() {
+                continue;
+            }
+            let bytes = ctx.load(&path)?;
+            let text = String::from_utf8_lossy(&bytes);
+            let m = PoseModel::from_json(&path.display().to_string(), &text, &task)?;
+            self.models.insert(task.clone(), m);
+            loaded.push(task);
+        }
+        self.last = format!("restarted; models reloaded from disk: {loaded:?}");
+        tracing::warn!("{}", self.last);
+        Ok(())
     }
 
     /// Adds a model directly (tests, or models loaded from disk at start).
@@ -194,6 +269,9 @@ impl PoseGenerator {
         } else {
             None
         };
+        if self.plan.as_ref().is_none_or(|p| p.id != r.plan_id) {
+            self.mark_plan(ctx, r.plan_id, &r.task)?;
+        }
         // A new goal mid-motion keeps the current angular velocity: the motion stays smooth.
         let (omega, reference) =
             self.plan.as_ref().map_or((Vector3::zeros(), None), |p| (p.omega, p.reference));
@@ -359,6 +437,9 @@ impl Node for PoseGenerator {
             self.commands,
             self.last
         )
+    }
+    fn on_start(&mut self, ctx: &mut Context<'_>) -> Result<(), NodeError> {
+        self.on_start_or_restart(ctx)
     }
     fn on_message(&mut self, ctx: &mut Context<'_>, input: GeneratorInput) -> Result<(), NodeError> {
         match input {

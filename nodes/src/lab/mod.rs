@@ -52,6 +52,7 @@ pub mod demonstrator;
 pub mod driver;
 pub mod generator;
 pub mod inproc;
+pub mod journal;
 pub mod recorder;
 pub mod registry;
 pub mod replay;
