@@ -15,7 +15,7 @@ const PERIOD_US: i64 = 10_000;
 
 fn model() -> PoseModel {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/fixtures/session/models/wire-insertion.json");
-    PoseModel::load(std::path::Path::new(path)).expect("the fixture's model")
+    PoseModel::load(std::path::Path::new(path), "wire-insertion").expect("the fixture's model")
 }
 
 /// A generator with the model and a plan to its goal, fed nothing yet.
