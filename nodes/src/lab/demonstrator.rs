@@ -893,3 +893,41 @@ pub fn summarize(t: &TaskReport) -> serde_json::Value {
         "failures": failed,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::runtime::NodeHost;
+
+    fn joint_state(q: [f64; 7]) -> Vec<u8> {
+        cdsp::JointState {
+            arm: "left".into(),
+            num_joints: 7,
+            name: Arm::Left.joint_names().to_vec(),
+            position: q.to_vec(),
+            velocity: vec![0.0; 7],
+            effort: vec![0.0; 7],
+            ..Default::default()
+        }
+        .encode()
+        .unwrap()
+    }
+
+    #[test]
+    fn a_joint_state_with_a_non_finite_angle_is_refused_and_the_node_goes_on() {
+        let mut h = NodeHost::new(Demonstrator::new(SessionConfig::default()).unwrap(), 1);
+        h.deliver(0, reg::JOINT_STATE.name(), &joint_state(crate::lab::driver::NEUTRAL));
+        assert_eq!(h.stats().errors, 0, "{:?}", h.last_error());
+        for (k, bad) in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY].into_iter().enumerate() {
+            let mut q = crate::lab::driver::NEUTRAL;
+            q[3] = bad;
+            h.deliver(10_000 * (k as i64 + 1), reg::JOINT_STATE.name(), &joint_state(q));
+            assert_eq!(h.stats().errors, k as u64 + 1);
+            let e = h.last_error().unwrap_or_default();
+            assert!(e.contains("joint state") && e.contains("not finite"), "{e}");
+        }
+        // A good state after them is taken again.
+        h.deliver(50_000, reg::JOINT_STATE.name(), &joint_state(crate::lab::driver::NEUTRAL));
+        assert_eq!(h.stats().errors, 3);
+    }
+}
