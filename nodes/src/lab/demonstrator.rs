@@ -26,7 +26,10 @@ use crate::NodeError;
 use lcmtypes::cdsp;
 use lcmtypes::LcmMessage;
 use nalgebra::Vector3;
-use robot::{Arm, ArmModel, AttemptBudget, Baxter, IkOptions, IkTarget, JointVector, Pose};
+use robot::{
+    Arm, ArmModel, AttemptBudget, Baxter, FollowOptions, FollowOutcome, Follower, IkOptions, IkTarget,
+    JointVector, Pose,
+};
 use serde::Serialize;
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::path::PathBuf;
@@ -352,6 +355,32 @@ impl Demonstrator {
             .map(|s| s.q)
     }
 
+    /// Whether the driver's follower, streamed the straight path (position lerp, rotation slerp,
+    /// smooth-step in 5 s at 100 Hz, then 2 s holding) from the configuration `q0` at `from` to
+    /// `to`, ends at `to`: a check that `to` is in reach on `q0`'s IK branch.
+    fn reaches(&self, q0: &JointVector, from: &Pose, to: &Pose) -> bool {
+        const STEPS: usize = 500;
+        const HOLD: usize = 200;
+        let Ok(mut follower) = Follower::new(self.model.clone(), FollowOptions::default()) else {
+            return false;
+        };
+        let mut q = *q0;
+        for k in 1..=STEPS + HOLD {
+            let s = k.min(STEPS) as f64 / STEPS as f64;
+            let s = s * s * (3.0 - 2.0 * s);
+            let p = Pose {
+                position: from.position + (to.position - from.position) * s,
+                orientation: from.orientation.slerp(&to.orientation, s),
+            };
+            let Ok(step) = follower.follow(&q, &IkTarget::Pose(p), 0.01) else { return false };
+            q = step.q;
+            if k >= STEPS && step.outcome == FollowOutcome::Reached {
+                return true;
+            }
+        }
+        false
+    }
+
     /// A random pose around `center` that the arm can reach (IK from the neutral pose).
     fn reachable(&self, ctx: &mut Context<'_>, center: &Pose, spread: (f64, f64)) -> (Pose, JointVector) {
         for _ in 0..50 {
@@ -380,12 +409,18 @@ impl Demonstrator {
                 let (start, q) =
                     self.reachable(ctx, &task.start, (task.start_spread.0 * 1.5, task.start_spread.1 * 1.5));
                 let (target, q_target) = self.reachable(ctx, &task.goal, task.target_spread);
-                // The arm is put at the start on the IK branch of the target: the joint-space move
-                // (arm stopped) is the one place a branch may be chosen, and a start solved from
-                // the neutral pose can lie on a branch where the target is out of reach (the
-                // driver then, rightly, never swings over to it). Solved from the target's
-                // solution, the start lies on the target's branch.
-                let q = self.ik(&start, Some(&q_target)).unwrap_or(q);
+                // The arm is put at the start on a branch on which the target is in reach: the
+                // joint-space move (arm stopped) is the one place a branch may be chosen, and the
+                // driver then, rightly, never swings over to another one. The start solved from
+                // the neutral pose is kept if the follower, streamed the straight path from it,
+                // reaches the target ([`Self::reaches`]); else the start solved from the target's
+                // own solution if that one does.
+                let from_target = self.ik(&start, Some(&q_target));
+                let q = [Some(q), from_target]
+                    .into_iter()
+                    .flatten()
+                    .find(|c| self.reaches(c, &start, &target))
+                    .unwrap_or(q);
                 self.steps.push_back(Step::MoveTo { target: q, deadline: far, started: false });
                 self.steps.push_back(Step::trial(ti, j, target, start, q, 0));
             }
