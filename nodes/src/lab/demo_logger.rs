@@ -416,18 +416,7 @@ mod tests {
             .unwrap()
     }
     fn state(t: i64, q: JointVector) -> Vec<u8> {
-        cdsp::JointState {
-            utime: t,
-            arm: "left".into(),
-            num_joints: 7,
-            name: vec![String::new(); 7],
-            position: q.to_vec(),
-            velocity: vec![0.0; 7],
-            effort: vec![0.0; 7],
-            ..Default::default()
-        }
-        .encode()
-        .unwrap()
+        crate::lab::joint_state_bytes(t, &q)
     }
 
     #[test]

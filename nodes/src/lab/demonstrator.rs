@@ -935,17 +935,7 @@ mod tests {
     use crate::runtime::NodeHost;
 
     fn joint_state(q: [f64; 7]) -> Vec<u8> {
-        cdsp::JointState {
-            arm: "left".into(),
-            num_joints: 7,
-            name: Arm::Left.joint_names().to_vec(),
-            position: q.to_vec(),
-            velocity: vec![0.0; 7],
-            effort: vec![0.0; 7],
-            ..Default::default()
-        }
-        .encode()
-        .unwrap()
+        crate::lab::joint_state_bytes(0, &q)
     }
 
     #[test]

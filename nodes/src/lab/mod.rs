@@ -86,3 +86,22 @@ pub fn quat(what: &str, q: &[f64; 4]) -> Result<UnitQuaternion<f64>, NodeError> 
 pub fn wxyz(q: &UnitQuaternion<f64>) -> [f64; 4] {
     [q.w, q.i, q.j, q.k]
 }
+
+/// A left-arm `JOINT_STATE` at `t` with the angles `q` (zero velocities and efforts), encoded:
+/// what the nodes' unit tests feed in.
+#[cfg(test)]
+pub(crate) fn joint_state_bytes(t: i64, q: &robot::JointVector) -> Vec<u8> {
+    use lcmtypes::LcmMessage as _;
+    lcmtypes::cdsp::JointState {
+        utime: t,
+        arm: "left".into(),
+        num_joints: 7,
+        name: robot::Arm::Left.joint_names().to_vec(),
+        position: q.to_vec(),
+        velocity: vec![0.0; 7],
+        effort: vec![0.0; 7],
+        ..Default::default()
+    }
+    .encode()
+    .unwrap()
+}
