@@ -144,13 +144,16 @@ impl Sent {
     }
 }
 
+/// A message of the session as heard: channel and payload.
+type Heard = (String, Vec<u8>);
+
 /// The attacker: 200 random hostile messages a second, a flood every 10 s, and copies of the
 /// session's own demonstrations (edited: same id, shifted times) and train requests.
 fn attack(url: &str, stop: &AtomicBool) -> Sent {
     let lcm = Lcm::new(url).unwrap();
     // The session's messages, heard on a thread of their own (the attacker's floods would fill
     // LCM's queue of a subscription it handled itself), only the task's kept.
-    let heard: Arc<Mutex<Vec<(String, Vec<u8>)>>> = Arc::default();
+    let heard: Arc<Mutex<Vec<Heard>>> = Arc::default();
     let ears = {
         let (heard, url) = (heard.clone(), url.to_owned());
         let stop = Arc::new(AtomicBool::new(false));

@@ -288,9 +288,9 @@ fn replay(a: &ReplayArgs) -> anyhow::Result<Outcome> {
     }
     if let Some(i) = (0..swaps.len()).find(|i| !used.contains(i)) {
         bail!(
-            "--model {}: the log has no POSE_MODEL{} for it to replace",
+            "--model {}: the log has no POSE_MODEL of task {:?} for it to replace",
             swaps[i].path.display(),
-            format!(" of task {:?}", swaps[i].task)
+            swaps[i].task
         );
     }
 
