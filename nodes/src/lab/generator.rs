@@ -76,6 +76,44 @@ impl Default for GeneratorConfig {
     }
 }
 
+impl GeneratorConfig {
+    /// Refuses settings the generator cannot run with, naming the setting: every time, distance
+    /// and angle a positive number, at least one look-ahead sub-step. (A reference step of 0
+    /// would make the integration loop endless.)
+    pub fn check(&self) -> Result<(), NodeError> {
+        crate::names::check_name("arm", &self.arm)?;
+        let positive = [
+            ("horizon_s", self.horizon_s),
+            ("tol.0", self.tol.0),
+            ("tol.1", self.tol.1),
+            ("timeout_s", self.timeout_s),
+            ("max_step.0", self.max_step.0),
+            ("max_step.1", self.max_step.1),
+            ("resync.0", self.resync.0),
+            ("resync.1", self.resync.1),
+            ("reference_step_s", self.reference_step_s),
+        ];
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(NodeError::rejected(
+                    format!("generator setting {name} = {v}"),
+                    "must be a positive number",
+                ));
+            }
+        }
+        if self.reference_step_s < 1e-5 {
+            return Err(NodeError::rejected(
+                format!("generator setting reference_step_s = {}", self.reference_step_s),
+                "must be at least 1e-5 s (10 µs): smaller steps only cost time",
+            ));
+        }
+        if self.substeps == 0 {
+            return Err(NodeError::rejected("generator setting substeps = 0", "must be at least 1"));
+        }
+        Ok(())
+    }
+}
+
 struct Plan {
     id: i64,
     task: String,

@@ -144,7 +144,9 @@ impl NodeSetup {
             }
             LabNode::Trainer => v.visit(self.host(Trainer::from_config(self.settings::<TrainerConfig>()?)?)),
             LabNode::PoseGenerator => {
-                v.visit(self.host(PoseGenerator::new(self.settings::<GeneratorConfig>()?)))
+                let cfg = self.settings::<GeneratorConfig>()?;
+                cfg.check()?;
+                v.visit(self.host(PoseGenerator::new(cfg)))
             }
             LabNode::Demonstrator => {
                 v.visit(self.host(Demonstrator::new(self.settings::<SessionConfig>()?)?))

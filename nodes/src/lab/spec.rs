@@ -345,8 +345,11 @@ impl SessionSpec {
             .settings
             .check()
             .map_err(|e| key_error(origin, "nodes.trainer.settings", e.to_string()))?;
-        crate::names::check_name("arm", &self.nodes.pose_generator.settings.arm)
-            .map_err(|e| key_error(origin, "nodes.pose_generator.settings.arm", e.to_string()))?;
+        self.nodes
+            .pose_generator
+            .settings
+            .check()
+            .map_err(|e| key_error(origin, "nodes.pose_generator.settings", e.to_string()))?;
         if self.demos < 2 {
             return Err(key_error(
                 origin,
@@ -664,7 +667,15 @@ mod tests {
         let e = err("[nodes.trainer.settings]\ndataset = \"d\"\n");
         assert!(e.contains("no tasks to load"), "{e}");
         let e = err("[nodes.pose_generator.settings]\narm = \"le/ft\"\n");
-        assert!(e.contains("key `nodes.pose_generator.settings.arm`: arm \"le/ft\""), "{e}");
+        assert!(e.contains("key `nodes.pose_generator.settings`: arm \"le/ft\""), "{e}");
+        let e = err("[nodes.pose_generator.settings]\nreference_step_s = 0.0\n");
+        assert!(
+            e.contains("key `nodes.pose_generator.settings`: generator setting reference_step_s = 0"),
+            "{e}"
+        );
+        assert!(e.contains("must be a positive number"), "{e}");
+        let e = err("[nodes.pose_generator.settings]\nsubsteps = 0\n");
+        assert!(e.contains("substeps = 0") && e.contains("at least 1"), "{e}");
         assert!(err("[nodes.trainer]\nheartbeat_ms = 0\n").contains("key `nodes.trainer.heartbeat_ms`"));
         assert!(err("[nodes.trainer]\nhost = \"lab pc\"\n").contains("key `nodes.trainer.host`: \"lab pc\""));
         let e = err("[nodes.trainer]\nhost = \"lab-pc-2\"\n");

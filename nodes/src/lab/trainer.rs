@@ -457,23 +457,22 @@ impl Trainer {
                     "failed its certificate; not publishing it",
                 ));
             }
-            let slowest = position_settling_s(&fit.model, &demos);
-            if slowest.is_some_and(|t| t <= POSITION_SETTLING_S) {
-                let raised = if rung == 0 {
-                    String::new()
-                } else {
-                    format!(", γ_p raised to {} × the default", scale)
-                };
-                let note = format!(
-                    "position within 1 mm of the goal in {:.2} s from every demonstration's start and 1.5× as far (required {} s{raised})",
-                    slowest.unwrap_or(f64::NAN),
-                    POSITION_SETTLING_S
-                );
-                return Ok((fit.model, note));
+            match position_settling_s(&fit.model, &demos) {
+                Some(t) if t <= POSITION_SETTLING_S => {
+                    let raised = if rung == 0 {
+                        String::new()
+                    } else {
+                        format!(", γ_p raised to {scale} × the default")
+                    };
+                    let note = format!(
+                        "position within 1 mm of the goal in {t:.2} s from every demonstration's start and 1.5× as far (required {POSITION_SETTLING_S} s{raised})"
+                    );
+                    return Ok((fit.model, note));
+                }
+                slowest => last = slowest,
             }
-            last = Some(slowest);
         }
-        let found = match last.flatten() {
+        let found = match last {
             Some(t) => format!("{t:.1} s at the largest γ_p tried"),
             None => format!("not within {} s even at the largest γ_p tried", POSITION_SETTLING_LIMIT_S),
         };
@@ -716,36 +715,24 @@ pub const POSITION_GAMMA_LADDER: [f64; 3] = [1.0, 4.0, 12.0];
 /// [`POSITION_SETTLING_LIMIT_S`].
 pub fn position_settling_s(m: &PoseModel, demos: &[PoseDemo]) -> Option<f64> {
     use learner::position::VelocityField as _;
-    let g = &m.position.goal;
-    let goal = nalgebra::Vector3::new(g[0], g[1], g[2]);
-    let f = |x: &nalgebra::Vector3<f64>| {
-        let v = m.position.velocity(&[x.x, x.y, x.z]);
-        nalgebra::Vector3::new(v[0], v[1], v[2])
-    };
+    const DT: f64 = 0.01;
+    let goal = &m.position.goal;
+    let f = |x: &[f64], out: &mut [f64]| m.position.velocity_into(x, out);
+    let mut slowest = 0.0f64;
     // Demonstrations end at the model's goal up to noise; their starts are taken relative to
     // their own last sample, so the check is about the model's goal frame.
-    let starts = demos.iter().filter_map(|d| {
-        let (first, last) = (d.poses.first()?, d.poses.last()?);
-        let off = nalgebra::Vector3::from(first.position) - nalgebra::Vector3::from(last.position);
-        Some([goal + off, goal + off * 1.5])
-    });
-    let dt = 0.01;
-    let mut slowest = 0.0f64;
-    for x0 in starts.flatten() {
-        let mut x = x0;
-        let mut t = 0.0;
-        while (x - goal).norm() >= 1e-3 {
-            if t > POSITION_SETTLING_LIMIT_S {
+    for d in demos {
+        let (Some(first), Some(last)) = (d.poses.first(), d.poses.last()) else { continue };
+        for scale in [1.0, 1.5] {
+            let x0: Vec<f64> =
+                (0..3).map(|i| goal[i] + scale * (first.position[i] - last.position[i])).collect();
+            let r =
+                learner::metrics::rollout(&f, &x0, goal, DT, (POSITION_SETTLING_LIMIT_S / DT) as usize, 1e-3);
+            if !r.converged {
                 return None;
             }
-            let k1 = f(&x);
-            let k2 = f(&(x + k1 * (0.5 * dt)));
-            let k3 = f(&(x + k2 * (0.5 * dt)));
-            let k4 = f(&(x + k3 * dt));
-            x += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt / 6.0);
-            t += dt;
+            slowest = slowest.max((r.path.len() - 1) as f64 * DT);
         }
-        slowest = slowest.max(t);
     }
     Some(slowest)
 }
@@ -934,5 +921,41 @@ mod tests {
         assert!(bound > 0.0 && bound <= ORIENTATION_SETTLING.within_s, "{}", settling_note(&model));
         assert!(c.settling_rollout_s.unwrap() <= bound, "{}", settling_note(&model));
         assert_eq!(c.settling_required_s, Some(ORIENTATION_SETTLING.within_s));
+    }
+
+    #[test]
+    fn position_settling_is_timed_from_the_demonstration_starts_and_beyond() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/session");
+        let model = PoseModel::load(&root.join("models/wire-insertion.json"), "wire-insertion").unwrap();
+        let demo = |file: &str| {
+            let v: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(root.join(file)).unwrap()).unwrap();
+            let t: Vec<f64> = serde_json::from_value(v["t"].clone()).unwrap();
+            let p: Vec<[f64; 3]> = serde_json::from_value(v["position"].clone()).unwrap();
+            let q: Vec<[f64; 4]> = serde_json::from_value(v["orientation"].clone()).unwrap();
+            PoseDemo {
+                name: file.into(),
+                times: t,
+                poses: p
+                    .iter()
+                    .zip(&q)
+                    .map(|(p, q)| learner::pose::Pose { position: *p, orientation: Quat::from_array(*q) })
+                    .collect(),
+            }
+        };
+        let demos = [
+            demo("trainer_demos/wire-insertion/demo_1.json"),
+            demo("trainer_demos/wire-insertion/demo_2.json"),
+        ];
+        let t = position_settling_s(&model, &demos).expect("the fixture's model settles");
+        assert!(t > 1.0 && t <= POSITION_SETTLING_S, "{t} s");
+        // The slowest over two demonstrations is at least that of one of them; a demonstration
+        // that starts at its goal (from 1.5 times as far too) takes no time at all.
+        let own = position_settling_s(&model, &demos[..1]).unwrap();
+        let mut at_goal = demos[0].clone();
+        at_goal.poses = vec![*demos[0].poses.last().unwrap(); 2];
+        assert_eq!(position_settling_s(&model, std::slice::from_ref(&at_goal)), Some(0.0));
+        assert!(own > 0.0 && own <= t, "{own} vs {t}");
+        assert_eq!(position_settling_s(&model, &[]), Some(0.0));
     }
 }
