@@ -131,6 +131,7 @@ mod tests {
         d!(
             Certificate,
             DemoControl,
+            DeliveryAck,
             Demonstration,
             EStop,
             EndpointState,

@@ -10,6 +10,7 @@
 //! ```
 
 use crate::lcm::Lcm;
+use crate::runtime::delivery::DeliveryOptions;
 use crate::runtime::live::{run_live_host, LiveOptions};
 use crate::runtime::lockstep::{
     ack_url_for, run_follower_host, run_master_host, AckPath, FollowerHooks, MasterOptions,
@@ -54,6 +55,11 @@ pub struct ShellOptions {
     pub ack_url: Option<String>,
     /// Lockstep follower: keep the latest heartbeat status in this file.
     pub status_file: Option<PathBuf>,
+    /// Live: acknowledged delivery of the reliable channels (see
+    /// [`crate::runtime::delivery`]); None: every message sent once.
+    pub delivery: Option<DeliveryOptions>,
+    /// Live: keep the delivery counts in this file.
+    pub delivery_report: Option<PathBuf>,
 }
 
 impl Default for ShellOptions {
@@ -68,6 +74,8 @@ impl Default for ShellOptions {
             ack_timeout: Duration::from_secs(120),
             ack_url: None,
             status_file: None,
+            delivery: None,
+            delivery_report: None,
         }
     }
 }
@@ -128,6 +136,8 @@ pub fn run<N: Node>(node: N, opts: &ShellOptions) -> Result<NodeStats, NodeError
                 record_inputs: opts.record_inputs.clone(),
                 record_outputs: opts.record_outputs.clone(),
                 policy: crate::lab::registry::inbox_policy,
+                delivery: opts.delivery.clone(),
+                delivery_report: opts.delivery_report.clone(),
             };
             run_live_host(host, &lo, lcm, stop).map_err(NodeError::from)
         }

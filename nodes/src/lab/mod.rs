@@ -41,6 +41,7 @@
 //! | `SIM_ACK` (ack URL) | sim_ack_t | lockstep followers | lockstep master | every 10 ms while a lockstep session runs | reliable |
 //! | `SIM_NACK` | sim_nack_t | lockstep master, lockstep followers | lockstep master, lockstep followers | event: a tick lacks messages for 20 ms | stream |
 //! | `SIM_REPAIR` | sim_repair_t | lockstep master, lockstep followers | lockstep master, lockstep followers | event: a request for lost messages | stream |
+//! | `DELIVERY_ACK` | delivery_ack_t | live nodes | live nodes | event: a reliable message arrives (live sessions) | stream |
 //! | `LCM_LOGGER_PROBE` | heartbeat_t | cdsp lab | lcm-logger | event: cdsp lab starts, until lcm-logger records | stream |
 //! | `CDSP_TYPE_CATALOG` | type_catalog_t | cdsp lab, session_recorder | lcm-logger | once at start | reliable |
 //!

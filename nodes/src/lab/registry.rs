@@ -19,6 +19,7 @@
 //! assert!(registry::subscriptions_of(LabNode::PoseGenerator).contains(&"POSE_MODEL".to_string()));
 //! ```
 
+use crate::runtime::delivery::DeliveryOptions;
 use crate::runtime::receive::InboxPolicy;
 use crate::runtime::{config_channel, heartbeat_channel, Channel};
 use lcmtypes::cdsp;
@@ -93,6 +94,9 @@ pub enum Party {
     LcmLogger,
     /// A person or a tool outside the session's nodes (an emergency-stop button).
     Operator,
+    /// Every node of a live session that publishes or acknowledges a reliable channel (its
+    /// executor, [`crate::runtime::delivery`]).
+    LiveNodes,
 }
 
 impl std::fmt::Display for Party {
@@ -104,6 +108,7 @@ impl std::fmt::Display for Party {
             Party::Supervisor => f.write_str("cdsp lab"),
             Party::LcmLogger => f.write_str("lcm-logger"),
             Party::Operator => f.write_str("operator"),
+            Party::LiveNodes => f.write_str("live nodes"),
         }
     }
 }
@@ -316,6 +321,11 @@ registry! {
     "Lockstep: lost messages re-sent by their publisher, with their numbers on their channel."
     SIM_REPAIR: cdsp::SimRepair, from [Party::Master, Party::Followers], to [Party::Master, Party::Followers],
         Rate::Event { when: "a request for lost messages" }, Stream, Session, recorded: false;
+    "Live sessions: a node acknowledges a copy of a reliable message (its channel and the hash of
+    its bytes); the publisher re-sends until every subscriber has."
+    DELIVERY_ACK: cdsp::DeliveryAck, from [Party::LiveNodes], to [Party::LiveNodes],
+        Rate::Event { when: "a reliable message arrives (live sessions)" }, Stream, Session,
+        recorded: false;
     "`cdsp lab`'s probe, repeated until `lcm-logger` records. In LCM's reserved `LCM_` namespace:
     how many are recorded depends on start-up timing, and `cdsp log diff` leaves LCM's channels
     out by rule."
@@ -347,6 +357,31 @@ pub fn inbox_policy(name: &str) -> InboxPolicy {
         }
         _ => InboxPolicy::Queue { max: QUEUE_MAX, max_bytes: QUEUE_MAX_BYTES },
     }
+}
+
+/// How `node`'s live executor acknowledges and re-sends ([`crate::runtime::delivery`]): each
+/// reliable channel it publishes must be acknowledged by its subscribers among `session` (the
+/// nodes that run), and it acknowledges each reliable channel the registry has it subscribe to.
+/// The session recorder takes every channel but acknowledges none: nobody waits for it.
+pub fn delivery_options(node: LabNode, session: &[LabNode]) -> DeliveryOptions {
+    let mut d = DeliveryOptions::new(node.name());
+    for c in CHANNELS.iter().filter(|c| c.delivery == Delivery::Reliable && c.bus == Bus::Session) {
+        if c.publishers.contains(&N(node)) {
+            let by: Vec<&str> = c
+                .subscribers
+                .iter()
+                .filter_map(|p| match p {
+                    N(n) if session.contains(n) && *n != node => Some(n.name()),
+                    _ => None,
+                })
+                .collect();
+            d = d.must_hear(c.name, &by);
+        }
+        if c.subscribers.contains(&N(node)) {
+            d = d.acknowledge(c.name);
+        }
+    }
+    d
 }
 
 /// The registry row of channel `name`.
@@ -499,6 +534,26 @@ mod tests {
             assert!(!rec.contains(&own), "{own}");
         }
         assert!(!rec.contains(&"SIM_CLOCK".to_string()));
+    }
+
+    #[test]
+    fn live_delivery_follows_the_reliable_rows() {
+        let all = LabNode::ALL;
+        let d = delivery_options(DemoLogger, &all);
+        assert_eq!(d.ackers["DEMONSTRATION"].iter().collect::<Vec<_>>(), ["demonstrator", "trainer"]);
+        assert!(d.acks.contains("DEMO_CONTROL") && !d.acks.contains("JOINT_STATE"));
+        assert!(!d.ackers.contains_key("CONFIG_DEMO_LOGGER"), "nobody subscribes to configurations");
+        let g = delivery_options(PoseGenerator, &all);
+        assert_eq!(g.ackers.keys().collect::<Vec<_>>(), ["PLAN_STATUS"]);
+        assert_eq!(g.acks.iter().collect::<Vec<_>>(), ["PLAN_REQUEST", "POSE_MODEL"]);
+        // A session without the demonstrator: nobody must hear its channels.
+        let t = delivery_options(Trainer, &[Trainer, DemoLogger]);
+        assert!(t.ackers.is_empty(), "{:?}", t.ackers);
+        let r = delivery_options(SessionRecorder, &all);
+        assert!(r.is_empty(), "the recorder acknowledges nothing: {r:?}");
+        // The driver acknowledges what it must obey once (pushes, emergency stops).
+        let b = delivery_options(BaxterDriver, &all);
+        assert!(b.acks.contains("E_STOP") && b.acks.contains("PERTURB"));
     }
 
     #[test]

@@ -31,6 +31,7 @@ use super::generator::GeneratorConfig;
 use super::registry::LabNode;
 use super::tasks;
 use super::trainer::TrainerConfig;
+use crate::runtime::delivery::DeliveryOptions;
 use crate::shell::{Mode, ShellOptions};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -77,6 +78,11 @@ pub struct LcmSpec {
     pub recv_buf_size: u64,
     /// Lockstep: the driver gives up when a follower is silent this long (s).
     pub ack_timeout_s: f64,
+    /// Live: a reliable message not yet acknowledged by every subscriber is published again
+    /// after this long (ms), the interval doubling up to 8 times this.
+    pub resend_ms: u64,
+    /// Live: publications of one reliable message in all before its publisher gives up.
+    pub resend_tries: u32,
 }
 
 impl Default for LcmSpec {
@@ -87,6 +93,8 @@ impl Default for LcmSpec {
             ttl: 0,
             recv_buf_size: 4_194_304,
             ack_timeout_s: 120.0,
+            resend_ms: 200,
+            resend_tries: 12,
         }
     }
 }
@@ -363,6 +371,16 @@ impl SessionSpec {
         if !(self.lcm.ack_timeout_s.is_finite() && self.lcm.ack_timeout_s > 0.0) {
             return Err(key_error(origin, "lcm.ack_timeout_s", "must be a positive number of seconds"));
         }
+        if self.lcm.resend_ms == 0 || self.lcm.resend_ms > 60_000 {
+            return Err(key_error(origin, "lcm.resend_ms", "must be 1 to 60000 ms"));
+        }
+        if self.lcm.resend_tries == 0 || self.lcm.resend_tries > 1000 {
+            return Err(key_error(
+                origin,
+                "lcm.resend_tries",
+                "must be 1 (send once, never re-send) to 1000",
+            ));
+        }
         for n in LabNode::ALL {
             let (host, heartbeat) = self.placement(n);
             if heartbeat <= 0 {
@@ -529,6 +547,22 @@ impl SessionSpec {
         self.out.join("state").join(node.name())
     }
 
+    /// How `node`'s live executor acknowledges and re-sends the reliable channels
+    /// ([`registry::delivery_options`] for this session's nodes, the schedule of `lcm`).
+    pub fn delivery_options(&self, node: LabNode) -> DeliveryOptions {
+        let mut d = super::registry::delivery_options(node, &self.nodes());
+        d.first_resend_us = self.lcm.resend_ms as i64 * 1000;
+        d.max_interval_us = d.first_resend_us * 8;
+        d.max_tries = self.lcm.resend_tries;
+        d
+    }
+
+    /// Where live nodes keep their delivery counts (`OUT/logs/delivery/<node>-<pid>.json`, one
+    /// file per process, so a restarted node's counts add to its predecessor's).
+    pub fn delivery_dir(&self) -> PathBuf {
+        self.out.join("logs").join("delivery")
+    }
+
     /// How `node`'s binary runs it: URL, seed, executor, heartbeat.
     pub fn shell_options(&self, node: LabNode) -> Result<ShellOptions, SpecError> {
         let lockstep = self.mode == RunMode::Lockstep;
@@ -547,6 +581,9 @@ impl SessionSpec {
             heartbeat_us: heartbeat * 1000,
             ack_timeout: Duration::from_secs_f64(self.lcm.ack_timeout_s),
             status_file: (lockstep && node != LabNode::BaxterDriver).then(|| self.node_status_file(node)),
+            delivery: (!lockstep).then(|| self.delivery_options(node)),
+            delivery_report: (!lockstep)
+                .then(|| self.delivery_dir().join(format!("{}-{}.json", node.name(), std::process::id()))),
             ..ShellOptions::default()
         })
     }

@@ -33,6 +33,9 @@ pub struct NodeHost<N: Node> {
     /// Refused + dropped at the previous heartbeat (the rate is over one heartbeat period).
     bad_at_last_heartbeat: u64,
     warnings: WarnLimiter,
+    /// What the executor's transport adds to the heartbeat (live: messages awaiting an
+    /// acknowledgement).
+    transport_status: String,
 }
 
 /// At most [`WARN_BURST`] warning lines per [`WARN_PERIOD_US`] of node clock; the rest are
@@ -100,6 +103,7 @@ impl<N: Node> NodeHost<N> {
             heartbeat_seq: 0,
             bad_at_last_heartbeat: 0,
             warnings: WarnLimiter::default(),
+            transport_status: String::new(),
         }
     }
 
@@ -174,6 +178,21 @@ impl<N: Node> NodeHost<N> {
         self.stats.superseded += superseded;
     }
 
+    /// A failure of the executor's transport on the node's behalf (live: a message no peer
+    /// acknowledged): counted and shown like a handler's error.
+    pub fn transport_error(&mut self, what: &str) {
+        self.stats.errors += 1;
+        if self.warnings.allow(self.node.name(), self.now) {
+            tracing::warn!(node = self.node.name(), "{what}");
+        }
+        self.last_error = Some(what.to_owned());
+    }
+
+    /// What the next heartbeats say about the executor's transport ("" for nothing).
+    pub fn set_transport_status(&mut self, status: String) {
+        self.transport_status = status;
+    }
+
     fn refused_and_dropped(&self) -> u64 {
         let s = self.stats;
         s.errors + s.undecodable + s.panics + s.stale + s.overflow + s.superseded
@@ -198,6 +217,10 @@ impl<N: Node> NodeHost<N> {
                 "{status}{sep}dropped {} stale, {} overflow, {} superseded",
                 s.stale, s.overflow, s.superseded
             );
+        }
+        if !self.transport_status.is_empty() {
+            let sep = if status.is_empty() { "" } else { "; " };
+            status = format!("{status}{sep}{}", self.transport_status);
         }
         if degraded && s.panics == 0 {
             status = format!(

@@ -9,6 +9,12 @@
 //! input with the clock value the node saw) and what the node published, as two LCM logs: replaying
 //! the input log with [`super::replay`] reproduces the output log byte for byte.
 //!
+//! With [`LiveOptions::delivery`] the reliable channels are acknowledged and re-sent
+//! ([`super::delivery`]): the node's messages on channels peers must hear are published again
+//! until acknowledged or given up (a give-up is the node's error, named in its heartbeat); copies
+//! arriving on channels it acknowledges are acknowledged, and handed to the node once. The
+//! recordings hold what the node saw and published, never the copies.
+//!
 //! ```no_run
 //! # use nodes::runtime::{live::{run_live, LiveOptions}, Node};
 //! # fn f<N: Node>(node: N) {
@@ -17,10 +23,13 @@
 //! # }
 //! ```
 
-use super::receive::{spawn_receiver, InboxPolicy, PolicyFn};
+use super::delivery::{merge_counts, ChannelCounts, DeliveryOptions, Event};
+use super::persist::{write_atomic, Durability};
+use super::receive::{spawn_receiver_with, InboxPolicy, PolicyFn, SharedDelivery};
 use super::{Node, NodeHost, NodeStats, Outgoing};
 use crate::lcm::eventlog::{EventLog, LogEvent};
 use crate::lcm::{Lcm, LcmError};
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -41,6 +50,11 @@ pub struct LiveOptions {
     pub record_outputs: Option<PathBuf>,
     /// How each channel is queued ([`super::receive::default_policy`]: bounded FIFOs).
     pub policy: PolicyFn,
+    /// Acknowledged delivery of reliable channels (None: every message sent once).
+    pub delivery: Option<DeliveryOptions>,
+    /// Keep the delivery counts per channel ([`DeliveryReport`]) in this JSON file, rewritten
+    /// at most once a second while they change and at the end.
+    pub delivery_report: Option<PathBuf>,
 }
 
 impl Default for LiveOptions {
@@ -52,6 +66,8 @@ impl Default for LiveOptions {
             record_inputs: None,
             record_outputs: None,
             policy: super::receive::default_policy,
+            delivery: None,
+            delivery_report: None,
         }
     }
 }
@@ -75,6 +91,41 @@ fn mark_clock(log: &mut Option<EventLog>, t: i64) -> Result<(), LcmError> {
         })?;
     }
     Ok(())
+}
+
+/// What [`LiveOptions::delivery_report`] holds: one run of one node.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct DeliveryReport {
+    /// The node.
+    pub node: String,
+    /// Its process id.
+    pub pid: u32,
+    /// Counts per channel: what it sent and re-sent, what it received twice and acknowledged.
+    pub channels: std::collections::BTreeMap<String, ChannelCountsJson>,
+}
+
+/// [`ChannelCounts`] as stored.
+pub type ChannelCountsJson = std::collections::BTreeMap<String, u64>;
+
+fn counts_json(c: &ChannelCounts) -> ChannelCountsJson {
+    [
+        ("sent", c.sent),
+        ("resent", c.resent),
+        ("acknowledged", c.acknowledged),
+        ("unacknowledged", c.unacknowledged),
+        ("duplicates", c.duplicates),
+        ("acks_sent", c.acks_sent),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_owned(), v))
+    .collect()
+}
+
+/// The heartbeat's line for messages re-sent and still unacknowledged ("" when none).
+fn overdue_line(overdue: &[(&str, Vec<&str>)]) -> String {
+    let Some((ch, silent)) = overdue.first() else { return String::new() };
+    let more = if overdue.len() > 1 { format!(" and {} more", overdue.len() - 1) } else { String::new() };
+    format!("awaiting acknowledgement: {ch} from {}{more}", silent.join(", "))
 }
 
 /// Runs `node` live until `stop` is set, `run_for` elapses or the node requests a stop.
@@ -104,11 +155,39 @@ pub fn run_live_host<N: Node>(
     let mut outputs = opts.record_outputs.as_ref().map(EventLog::create).transpose()?;
     let channels = host.node().subscriptions();
     let recv_stop = Arc::new(AtomicBool::new(false));
-    let (inbox, recv) = spawn_receiver(lcm.clone(), &channels, opts.policy, recv_stop.clone())?;
+    let delivery = opts.delivery.as_ref().filter(|d| !d.is_empty()).map(|d| Arc::new(SharedDelivery::new(d)));
+    let (inbox, recv) =
+        spawn_receiver_with(lcm.clone(), &channels, opts.policy, recv_stop.clone(), delivery.clone())?;
     let t_end = opts.run_for.map(|d| Instant::now() + d);
+    let node_name = host.node().name().to_owned();
+    let mut last_report: Option<(Instant, BTreeMap<String, ChannelCounts>)> = None;
+    let mut write_report = |force: bool| {
+        let (Some(d), Some(path)) = (&delivery, &opts.delivery_report) else { return };
+        let counts = merge_counts(d.sender().stats(), d.receiver().stats());
+        let recent = last_report.as_ref().is_some_and(|(t, _)| t.elapsed() < Duration::from_secs(1));
+        let same = last_report.as_ref().is_some_and(|(_, c)| *c == counts);
+        if same || (recent && !force) {
+            return;
+        }
+        let r = DeliveryReport {
+            node: node_name.clone(),
+            pid: std::process::id(),
+            channels: counts.iter().map(|(k, c)| (k.clone(), counts_json(c))).collect(),
+        };
+        let text = serde_json::to_vec_pretty(&r).unwrap_or_default();
+        if let Err(e) = write_atomic(path, &text, Durability::Volatile) {
+            tracing::warn!(node = node_name, "delivery counts not written to {}: {e}", path.display());
+        }
+        last_report = Some((Instant::now(), counts));
+    };
 
     let emit = |out: Vec<Outgoing>, log: &mut Option<EventLog>| -> Result<(), LcmError> {
         for o in out {
+            // Tracked before it goes out: on one host the acknowledgement can be back before
+            // `publish` returns.
+            if let Some(d) = &delivery {
+                d.sender().sent(wall_utime(), &o.channel, &o.data);
+            }
             lcm.publish(&o.channel, &o.data)?;
             if let Some(l) = log.as_mut() {
                 l.write(&LogEvent { eventnum: 0, timestamp: o.utime, channel: o.channel, data: o.data })?;
@@ -129,7 +208,20 @@ pub fn run_live_host<N: Node>(
                 return Ok(());
             }
             let now = wall_utime();
-            let wait_us = host.next_deadline().map_or(50_000, |d| (d - now).clamp(0, 50_000));
+            if let Some(d) = &delivery {
+                let events = d.sender().due(now);
+                for e in events {
+                    match e {
+                        Event::Resend { channel, data } => lcm.publish(&channel, &data)?,
+                        gave_up @ Event::GaveUp { .. } => host.transport_error(&gave_up.to_string()),
+                    }
+                }
+                host.set_transport_status(overdue_line(&d.sender().overdue()));
+                write_report(false);
+            }
+            let resend = delivery.as_ref().and_then(|d| d.sender().next_deadline());
+            let deadline = [host.next_deadline(), resend].into_iter().flatten().min();
+            let wait_us = deadline.map_or(50_000, |d| (d - now).clamp(0, 50_000));
             let got = inbox.pop_timeout(Duration::from_micros(wait_us as u64));
             let d = inbox.take_drops();
             host.count_drops(0, d.overflow, d.superseded);
@@ -165,6 +257,7 @@ pub fn run_live_host<N: Node>(
     // The end of the run is an input too: timers fired up to here.
     let end_mark = mark_clock(&mut inputs, host.now());
     recv_stop.store(true, Ordering::Relaxed);
+    write_report(true);
     let recv_result = recv.join().unwrap_or(Ok(()));
     result?;
     end_mark?;

@@ -42,6 +42,7 @@
 //! ```
 
 pub mod channel;
+pub mod delivery;
 mod host;
 pub mod live;
 pub mod lockstep;

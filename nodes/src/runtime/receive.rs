@@ -26,8 +26,11 @@
 //! ```
 
 use crate::lcm::{Lcm, LcmError, ReceivedMessage};
+use crate::runtime::delivery::{DeliveryOptions, Receiver as DeliveryReceiver, Sender, ACK_CHANNEL};
 use crate::runtime::Outgoing;
 use crossbeam_channel::Receiver;
+use lcmtypes::cdsp::DeliveryAck;
+use lcmtypes::LcmMessage;
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
@@ -102,8 +105,9 @@ impl Inbox {
         (self.policy)(channel)
     }
 
-    /// Queues one message by its channel's policy.
-    pub fn push(&self, m: ReceivedMessage) {
+    /// Queues one message by its channel's policy; `false` when it was refused (a queue
+    /// message larger than its channel's byte limit).
+    pub fn push(&self, m: ReceivedMessage) -> bool {
         let mut s = self.lock();
         match (self.policy)(&m.channel) {
             InboxPolicy::Latest { .. } => {
@@ -117,7 +121,7 @@ impl Inbox {
             InboxPolicy::Queue { max, max_bytes } => {
                 if m.data.len() > max_bytes {
                     s.drops.overflow += 1;
-                    return;
+                    return false;
                 }
                 let ch = m.channel.clone();
                 let State { queues, drops, order, .. } = &mut *s;
@@ -136,6 +140,7 @@ impl Inbox {
         }
         drop(s);
         self.ready.notify_one();
+        true
     }
 
     fn pop_locked(s: &mut State) -> Option<ReceivedMessage> {
@@ -195,16 +200,97 @@ pub fn spawn_receiver(
     policy: PolicyFn,
     stop: Arc<AtomicBool>,
 ) -> Result<(Arc<Inbox>, ReceiveThread), LcmError> {
+    spawn_receiver_with(lcm, channels, policy, stop, None)
+}
+
+/// The live executor's acknowledged delivery ([`super::delivery`]), shared by its two threads:
+/// the receive thread acknowledges and de-duplicates as copies arrive (a node busy training
+/// still acknowledges at once) and hands acknowledgements of the node's own messages to the
+/// sender; the node's thread publishes, re-sends and gives up.
+pub struct SharedDelivery {
+    /// The publishing side.
+    pub sender: Mutex<Sender>,
+    /// The receiving side.
+    pub receiver: Mutex<DeliveryReceiver>,
+    /// Whether this node publishes a channel that must be acknowledged (then it subscribes to
+    /// the acknowledgements).
+    pub sends: bool,
+}
+
+impl SharedDelivery {
+    /// Both sides for `opts`.
+    pub fn new(opts: &DeliveryOptions) -> Self {
+        Self {
+            sender: Mutex::new(Sender::new(opts)),
+            receiver: Mutex::new(DeliveryReceiver::new(opts)),
+            sends: !opts.ackers.is_empty(),
+        }
+    }
+    /// The sending side, locked.
+    pub fn sender(&self) -> std::sync::MutexGuard<'_, Sender> {
+        self.sender.lock().unwrap_or_else(|e| e.into_inner())
+    }
+    /// The receiving side, locked.
+    pub fn receiver(&self) -> std::sync::MutexGuard<'_, DeliveryReceiver> {
+        self.receiver.lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
+/// As [`spawn_receiver`], with acknowledged delivery: every copy on a channel `delivery`
+/// acknowledges is acknowledged on [`ACK_CHANNEL`] (published by the receive thread between two
+/// `lcm_handle` calls, never from inside LCM's callback) and only the first goes into the inbox;
+/// acknowledgements of this node's own messages go to its sender.
+pub fn spawn_receiver_with(
+    lcm: Arc<Lcm>,
+    channels: &[String],
+    policy: PolicyFn,
+    stop: Arc<AtomicBool>,
+    delivery: Option<Arc<SharedDelivery>>,
+) -> Result<(Arc<Inbox>, ReceiveThread), LcmError> {
     let inbox = Arc::new(Inbox::new(policy));
+    let acks_out: Arc<Mutex<Vec<DeliveryAck>>> = Arc::default();
     for ch in channels {
         let inbox = inbox.clone();
-        lcm.subscribe_with_queue(ch, LIVE_LCM_QUEUE, move |m| inbox.push(m.clone()))?;
+        let (delivery, acks_out) = (delivery.clone(), acks_out.clone());
+        lcm.subscribe_with_queue(ch, LIVE_LCM_QUEUE, move |m| {
+            let Some(d) = &delivery else {
+                inbox.push(m.clone());
+                return;
+            };
+            let now = super::live::wall_utime();
+            let r = d.receiver().receive(now, &m.channel, &m.data);
+            if r.deliver && !inbox.push(m.clone()) {
+                // Refused by the inbox: not acknowledged, so that the publisher tries again.
+                d.receiver().forget(&m.channel, &m.data);
+                return;
+            }
+            if let Some(a) = r.ack {
+                acks_out.lock().unwrap_or_else(|e| e.into_inner()).push(a);
+            }
+        })?;
+    }
+    if let Some(d) = delivery.as_ref().filter(|d| d.sends) {
+        let d = d.clone();
+        lcm.subscribe_with_queue(ACK_CHANNEL, LIVE_LCM_QUEUE, move |m| {
+            // Anyone may publish here: what does not decode is ignored.
+            if let Ok(a) = DeliveryAck::decode(&m.data) {
+                d.sender().acknowledged(&a);
+            }
+        })?;
     }
     let handle = std::thread::Builder::new()
         .name("lcm-recv".into())
         .spawn(move || {
             while !stop.load(Ordering::Relaxed) {
                 lcm.handle_timeout(Duration::from_millis(20))?;
+                let acks = std::mem::take(&mut *acks_out.lock().unwrap_or_else(|e| e.into_inner()));
+                for a in acks {
+                    // An acknowledgement that cannot be encoded or sent is one the publisher
+                    // will ask for again with its next copy.
+                    if let Ok(data) = a.encode() {
+                        let _ = lcm.publish(ACK_CHANNEL, &data);
+                    }
+                }
             }
             Ok(())
         })

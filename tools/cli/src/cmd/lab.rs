@@ -281,8 +281,10 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
     let models_dir = spec.trainer_config().models;
     let store = spec.trainer_config().demo_store;
     let state = Some(out.join("state"));
-    for d in
-        [demos_dir.clone(), models_dir.clone(), store, Some(out.join("plots")), state].into_iter().flatten()
+    let delivery = Some(spec.delivery_dir());
+    for d in [demos_dir.clone(), models_dir.clone(), store, Some(out.join("plots")), state, delivery]
+        .into_iter()
+        .flatten()
     {
         let _ = std::fs::remove_dir_all(d);
     }
@@ -497,8 +499,14 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
         .map(task_report_from_json)
         .collect::<anyhow::Result<_>>()?;
     let wall = wall0.elapsed().as_secs_f64();
-    // What the lockstep re-sent over lossy links, from lcm-logger's log of the session URL.
-    let resent = if logger.is_some() { resent_counts(&log_path)? } else { BTreeMap::new() };
+    // What was re-sent: in lockstep, the repairs in lcm-logger's log of the session URL; live,
+    // the counts each node's acknowledged delivery kept.
+    let delivery = if realtime { Some(delivery_counts(&spec.delivery_dir())?) } else { None };
+    let resent = match &delivery {
+        Some(d) => d.resent.clone(),
+        None if logger.is_some() => resent_counts(&log_path)?,
+        None => BTreeMap::new(),
+    };
     let mut report = serde_json::json!({
         "seed": spec.seed,
         "mode": if realtime { "realtime" } else { "lockstep" },
@@ -508,6 +516,9 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
     });
     // Only a session with a restart (or a lost recording) says what it cost: a session without
     // one reports exactly what it always did.
+    if let Some(d) = delivery.as_ref().filter(|d| !d.unacknowledged.is_empty()) {
+        report["unacknowledged"] = serde_json::json!(d.unacknowledged);
+    }
     let journal = spec.state_dir(LabNode::Trainer).join(nodes::lab::journal::JOURNAL_FILE);
     let costs = restart_costs(&restarts, &raw["restart_costs"], &journal);
     if !costs.is_empty() {
@@ -534,6 +545,37 @@ pub fn run(a: LabArgs) -> anyhow::Result<()> {
 fn resent_counts(log: &Path) -> anyhow::Result<BTreeMap<String, u64>> {
     let events = nodes::lcm::eventlog::EventLog::open(log)?.read_all()?;
     Ok(nodes::runtime::lockstep::repair::session_stream(events).resent)
+}
+
+/// What the live nodes' acknowledged delivery did, summed over their delivery files
+/// (`nodes::runtime::live::DeliveryReport`, one per process).
+#[derive(Debug, Default)]
+struct DeliveryCounts {
+    /// Copies re-sent, per channel.
+    resent: BTreeMap<String, u64>,
+    /// Messages given up (a subscriber never acknowledged), per channel.
+    unacknowledged: BTreeMap<String, u64>,
+}
+
+fn delivery_counts(dir: &Path) -> anyhow::Result<DeliveryCounts> {
+    let mut out = DeliveryCounts::default();
+    let Ok(entries) = std::fs::read_dir(dir) else { return Ok(out) };
+    let mut files: Vec<PathBuf> = entries.flatten().map(|e| e.path()).collect();
+    files.sort();
+    for f in files.iter().filter(|f| f.extension().is_some_and(|e| e == "json")) {
+        let text = std::fs::read_to_string(f).with_context(|| format!("reading {}", f.display()))?;
+        let r: nodes::runtime::live::DeliveryReport =
+            serde_json::from_str(&text).with_context(|| format!("{}: not a delivery report", f.display()))?;
+        for (ch, c) in r.channels {
+            for (key, map) in [("resent", &mut out.resent), ("unacknowledged", &mut out.unacknowledged)] {
+                let n = c.get(key).copied().unwrap_or(0);
+                if n > 0 {
+                    *map.entry(ch.clone()).or_default() += n;
+                }
+            }
+        }
+    }
+    Ok(out)
 }
 
 fn task_report_from_json(v: &serde_json::Value) -> anyhow::Result<TaskReport> {
@@ -623,6 +665,11 @@ fn report_md(r: &serde_json::Value, a: &SessionSpec) -> String {
     if let Some(resent) = r["resent"].as_object().filter(|m| !m.is_empty()) {
         s += "\nRe-sent over lossy links (messages per channel; SIM_CLOCK: repeated clocks): ";
         s += &resent.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", ");
+        s += ".\n";
+    }
+    if let Some(lost) = r["unacknowledged"].as_object().filter(|m| !m.is_empty()) {
+        s += "\nNever acknowledged (a subscriber did not answer; see the nodes' logs): ";
+        s += &lost.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", ");
         s += ".\n";
     }
     let restarts = super::lab_supervise::describe(&r["restarts"]);
