@@ -362,7 +362,8 @@ pub fn inbox_policy(name: &str) -> InboxPolicy {
 /// How `node`'s live executor acknowledges and re-sends ([`crate::runtime::delivery`]): each
 /// reliable channel it publishes must be acknowledged by its subscribers among `session` (the
 /// nodes that run), and it acknowledges each reliable channel the registry has it subscribe to.
-/// The session recorder takes every channel but acknowledges none: nobody waits for it.
+/// The session recorder takes every channel and acknowledges none (nobody waits for it), but
+/// de-duplicates the reliable ones, so that its log holds each message once.
 pub fn delivery_options(node: LabNode, session: &[LabNode]) -> DeliveryOptions {
     let mut d = DeliveryOptions::new(node.name());
     for c in CHANNELS.iter().filter(|c| c.delivery == Delivery::Reliable && c.bus == Bus::Session) {
@@ -379,6 +380,8 @@ pub fn delivery_options(node: LabNode, session: &[LabNode]) -> DeliveryOptions {
         }
         if c.subscribers.contains(&N(node)) {
             d = d.acknowledge(c.name);
+        } else if node == SessionRecorder && c.recorded {
+            d = d.deduplicate(c.name);
         }
     }
     d
@@ -550,7 +553,8 @@ mod tests {
         let t = delivery_options(Trainer, &[Trainer, DemoLogger]);
         assert!(t.ackers.is_empty(), "{:?}", t.ackers);
         let r = delivery_options(SessionRecorder, &all);
-        assert!(r.is_empty(), "the recorder acknowledges nothing: {r:?}");
+        assert!(r.acks.is_empty() && r.ackers.is_empty(), "the recorder acknowledges nothing: {r:?}");
+        assert!(r.quiet.contains("DEMONSTRATION") && !r.quiet.contains("JOINT_STATE"), "{r:?}");
         // The driver acknowledges what it must obey once (pushes, emergency stops).
         let b = delivery_options(BaxterDriver, &all);
         assert!(b.acks.contains("E_STOP") && b.acks.contains("PERTURB"));

@@ -69,6 +69,9 @@ pub struct DeliveryOptions {
     pub ackers: BTreeMap<String, BTreeSet<String>>,
     /// Channels this node acknowledges (and de-duplicates).
     pub acks: BTreeSet<String>,
+    /// Channels this node de-duplicates without acknowledging (a session recorder: nobody waits
+    /// for it, but it must write each message once).
+    pub quiet: BTreeSet<String>,
     /// First re-send this long after the first publication (µs).
     pub first_resend_us: i64,
     /// The interval doubles after each re-send up to this (µs).
@@ -86,6 +89,7 @@ impl DeliveryOptions {
             node: node.to_owned(),
             ackers: BTreeMap::new(),
             acks: BTreeSet::new(),
+            quiet: BTreeSet::new(),
             first_resend_us: 200_000,
             max_interval_us: 1_600_000,
             max_tries: 12,
@@ -103,9 +107,14 @@ impl DeliveryOptions {
         self.acks.insert(channel.to_owned());
         self
     }
+    /// This node de-duplicates `channel` but does not acknowledge it.
+    pub fn deduplicate(mut self, channel: &str) -> Self {
+        self.quiet.insert(channel.to_owned());
+        self
+    }
     /// Whether there is anything to do (a node with no reliable channel needs no ack channel).
     pub fn is_empty(&self) -> bool {
-        self.ackers.is_empty() && self.acks.is_empty()
+        self.ackers.is_empty() && self.acks.is_empty() && self.quiet.is_empty()
     }
     /// The schedule's first interval and tries must make sense.
     pub fn check(&self) -> Result<(), String> {
@@ -313,16 +322,18 @@ struct Seen {
 pub struct Receiver {
     node: String,
     acks: BTreeSet<String>,
+    quiet: BTreeSet<String>,
     seen: BTreeMap<String, Seen>,
     stats: BTreeMap<String, ChannelCounts>,
 }
 
 impl Receiver {
-    /// A receiver acknowledging `opts.acks`.
+    /// A receiver acknowledging `opts.acks`, de-duplicating those and `opts.quiet`.
     pub fn new(opts: &DeliveryOptions) -> Self {
         Self {
             node: opts.node.clone(),
             acks: opts.acks.clone(),
+            quiet: opts.quiet.clone(),
             seen: BTreeMap::new(),
             stats: BTreeMap::new(),
         }
@@ -330,7 +341,8 @@ impl Receiver {
 
     /// A copy of a message on `channel` arrived at `now`.
     pub fn receive(&mut self, now: i64, channel: &str, data: &[u8]) -> Received {
-        if !self.acks.contains(channel) {
+        let acknowledge = self.acks.contains(channel);
+        if !acknowledge && !self.quiet.contains(channel) {
             return Received { deliver: true, ack: None };
         }
         let hash = fnv1a(data);
@@ -351,6 +363,9 @@ impl Receiver {
         let st = self.stats.entry(channel.to_owned()).or_default();
         if !first {
             st.duplicates += 1;
+        }
+        if !acknowledge {
+            return Received { deliver: first, ack: None };
         }
         st.acks_sent += 1;
         let ack = DeliveryAck {
@@ -559,6 +574,9 @@ mod tests {
             rx.receive(0, "A", &i.to_le_bytes());
         }
         assert!(rx.receive(0, "A", b"m").deliver, "pushed out of the window");
+        let mut quiet = Receiver::new(&DeliveryOptions::new("rec").deduplicate("A"));
+        let (a, b) = (quiet.receive(0, "A", b"m"), quiet.receive(0, "A", b"m"));
+        assert_eq!((a.deliver, b.deliver, a.ack.is_none(), b.ack.is_none()), (true, false, true, true));
     }
 
     #[test]

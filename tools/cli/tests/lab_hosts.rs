@@ -187,3 +187,66 @@ fn systemd_units_per_host_and_the_per_host_command() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("key `trails`"), "{err}");
 }
+
+/// Every message of `log` per channel, as recorded (no folding: a live session has no repairs).
+fn raw_channels(log: &Path) -> std::collections::BTreeMap<String, Vec<Vec<u8>>> {
+    let mut m: std::collections::BTreeMap<String, Vec<Vec<u8>>> = Default::default();
+    for e in nodes::lcm::eventlog::EventLog::open(log).unwrap().read_all().unwrap() {
+        m.entry(e.channel).or_default().push(e.data);
+    }
+    m
+}
+
+/// A live session (`--realtime`, every node on its host's wall clock) over three hosts with
+/// 20 % loss on every link: the reliable channels are acknowledged and re-sent, so it completes
+/// with nothing lost; the report counts the re-sent copies; the session recorder (de-duplicating)
+/// wrote each reliable message once while lcm-logger's log of the bus holds the copies. (20 %,
+/// not 3 %: the reduced session has about 20 reliable messages, and at 3 % a run with nothing
+/// to re-send is likely.) Port 7763.
+#[test]
+fn a_live_session_over_three_lossy_hosts_re_sends_until_acknowledged_and_loses_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("live");
+    let prefix = common::prefix("lr");
+    let (r, resent) =
+        lab(&["--realtime", "--hosts", "3", "--loss", "20", "--netns-prefix", &prefix], &out, 7763);
+    assert!(common::namespaces(&prefix).is_empty(), "the emulated hosts were not removed");
+    eprintln!("live, 20 % loss: re-sent {resent}");
+    let t = &r["tasks"][0];
+    assert_eq!((t["demos"].as_u64(), t["successes"].as_u64()), (Some(3), Some(2)), "{r}");
+    assert!(r.get("unacknowledged").is_none(), "a message was given up: {r}");
+    let resent = resent.as_object().unwrap();
+    assert!(resent.values().map(|v| v.as_u64().unwrap()).sum::<u64>() > 0, "nothing re-sent: {resent:?}");
+    assert!(!resent.contains_key("SIM_CLOCK") && !resent.contains_key("JOINT_STATE"), "{resent:?}");
+    // Nothing accepted is lost: three demonstrations on disk, the model the report names.
+    let demos = files(&out.join("demos"));
+    assert_eq!(
+        demos.iter().filter(|(p, _)| p.ends_with(".json")).count(),
+        3,
+        "{:?}",
+        demos.iter().map(|d| &d.0).collect::<Vec<_>>()
+    );
+    let hash = t["model_hash"].as_str().unwrap();
+    let models = files(&out.join("models"));
+    assert!(
+        models.iter().any(|(_, b)| String::from_utf8_lossy(b).contains(hash)),
+        "no model file with hash {hash}"
+    );
+    // Exactly once where it counts: the recorder (beside the demonstrator) wrote each reliable
+    // message once; the bus carried more copies than that.
+    let (recorded, bus) =
+        (raw_channels(&out.join("session.recorded.lcmlog")), raw_channels(&out.join("session.lcmlog")));
+    for (ch, msgs) in &recorded {
+        let info = nodes::lab::registry::find(ch).unwrap();
+        if info.delivery == nodes::lab::registry::Delivery::Reliable {
+            let mut d = msgs.clone();
+            d.sort();
+            d.dedup();
+            assert_eq!(d.len(), msgs.len(), "{ch}: the recorder wrote a message twice");
+        }
+    }
+    assert_eq!(recorded["DEMONSTRATION"].len(), 3);
+    let copies: usize = resent.keys().map(|ch| bus.get(ch).map_or(0, Vec::len)).sum();
+    let once: usize = resent.keys().map(|ch| recorded.get(ch).map_or(0, Vec::len)).sum();
+    assert!(copies > once, "lcm-logger saw no re-sent copy: {copies} vs {once}");
+}

@@ -135,7 +135,14 @@ impl Placement {
             for (ns, mut pids) in t.teardown() {
                 pids.retain(|&p| p != me);
                 if !pids.is_empty() {
-                    eprintln!("cdsp lab: {ns} removed while processes {pids:?} still ran in it");
+                    let named: Vec<String> = pids
+                        .iter()
+                        .map(|p| {
+                            let comm = std::fs::read_to_string(format!("/proc/{p}/comm")).unwrap_or_default();
+                            format!("{p} ({})", comm.trim())
+                        })
+                        .collect();
+                    eprintln!("cdsp lab: {ns} removed while processes {} still ran in it", named.join(", "));
                 }
             }
         }

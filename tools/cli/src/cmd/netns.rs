@@ -178,11 +178,24 @@ impl Runner for System {
     }
 
     fn pids(&mut self, ns: &str) -> Vec<u32> {
-        let out = Command::new("ip").args(["netns", "pids", ns]).stderr(Stdio::null()).output();
-        out.map(|o| {
-            String::from_utf8_lossy(&o.stdout).split_whitespace().filter_map(|p| p.parse().ok()).collect()
-        })
-        .unwrap_or_default()
+        let child = Command::new("ip")
+            .args(["netns", "pids", ns])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn();
+        let Ok(child) = child else { return Vec::new() };
+        // Asked from a thread inside `ns` (cdsp lab runs beside the driver), `ip` lists itself.
+        let own = child.id();
+        child
+            .wait_with_output()
+            .map(|o| {
+                String::from_utf8_lossy(&o.stdout)
+                    .split_whitespace()
+                    .filter_map(|p| p.parse().ok())
+                    .filter(|&p| p != own)
+                    .collect()
+            })
+            .unwrap_or_default()
     }
 }
 
