@@ -396,6 +396,37 @@ impl Receiver {
     }
 }
 
+/// A live session's log as its nodes saw it: on the channels `reliable` names, the first copy of
+/// each message (channel and bytes) is kept and every later copy (a re-send) dropped, with the
+/// same window as a [`Receiver`]. Logs without acknowledgements ([`ACK_CHANNEL`]) are returned
+/// as they are: only acknowledged delivery makes equal bytes one message. Also returns how many
+/// copies were dropped per channel.
+pub fn first_copies(
+    events: Vec<crate::lcm::eventlog::LogEvent>,
+    reliable: impl Fn(&str) -> bool,
+) -> (Vec<crate::lcm::eventlog::LogEvent>, BTreeMap<String, u64>) {
+    let mut dropped = BTreeMap::new();
+    if !events.iter().any(|e| e.channel == ACK_CHANNEL) {
+        return (events, dropped);
+    }
+    let mut rx = Receiver::new(&DeliveryOptions::new("log"));
+    let kept = events
+        .into_iter()
+        .filter(|e| {
+            if !reliable(&e.channel) {
+                return true;
+            }
+            rx.quiet.insert(e.channel.clone());
+            let first = rx.receive(e.timestamp, &e.channel, &e.data).deliver;
+            if !first {
+                *dropped.entry(e.channel.clone()).or_default() += 1;
+            }
+            first
+        })
+        .collect();
+    (kept, dropped)
+}
+
 /// A node's counts, sender's and receiver's merged per channel.
 pub fn merge_counts(
     a: &BTreeMap<String, ChannelCounts>,
@@ -577,6 +608,33 @@ mod tests {
         let mut quiet = Receiver::new(&DeliveryOptions::new("rec").deduplicate("A"));
         let (a, b) = (quiet.receive(0, "A", b"m"), quiet.receive(0, "A", b"m"));
         assert_eq!((a.deliver, b.deliver, a.ack.is_none(), b.ack.is_none()), (true, false, true, true));
+    }
+
+    #[test]
+    fn a_live_log_keeps_the_first_copy_of_each_reliable_message() {
+        use crate::lcm::eventlog::LogEvent;
+        let ev = |t: i64, ch: &str, d: &[u8]| LogEvent {
+            eventnum: 0,
+            timestamp: t,
+            channel: ch.into(),
+            data: d.to_vec(),
+        };
+        let log = vec![
+            ev(0, "DEMO", b"a"),
+            ev(1, "STATE", b"s"),
+            ev(2, "STATE", b"s"),
+            ev(3, "DEMO", b"a"),
+            ev(4, "DEMO", b"b"),
+        ];
+        let reliable = |c: &str| c == "DEMO";
+        // Without acknowledgements in the log, equal bytes may be two messages: nothing dropped.
+        let (kept, dropped) = first_copies(log.clone(), reliable);
+        assert_eq!((kept.len(), dropped.len()), (5, 0));
+        let mut acked = log;
+        acked.push(ev(5, ACK_CHANNEL, b"ack"));
+        let (kept, dropped) = first_copies(acked, reliable);
+        assert_eq!(kept.iter().map(|e| e.timestamp).collect::<Vec<_>>(), [0, 1, 2, 4, 5]);
+        assert_eq!(dropped, [("DEMO".to_string(), 1)].into());
     }
 
     #[test]

@@ -199,6 +199,13 @@ fn replay(a: &ReplayArgs) -> anyhow::Result<Outcome> {
     if events.is_empty() {
         bail!("{}: the log has no events", path.display());
     }
+    // A live log with acknowledged delivery holds the re-sent copies of reliable messages: the
+    // node saw (and published) each once.
+    let (events, _) =
+        nodes::runtime::delivery::first_copies(events.into_iter().map(|(_, e)| e).collect(), |ch| {
+            reg::find(ch).is_some_and(|c| c.delivery == reg::Delivery::Reliable)
+        });
+    let events: Vec<(u64, LogEvent)> = events.into_iter().enumerate().map(|(i, e)| (i as u64, e)).collect();
 
     // The node's configuration, from the log.
     let config_channel = reg::config_of(node);
