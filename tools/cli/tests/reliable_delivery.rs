@@ -7,7 +7,10 @@
 //! one it does not. LCM splits a 1 MB message into 16 datagrams, so at 5 % loss a copy arrives
 //! whole about 44 % of the time: the untracked channel loses most of its messages, the tracked
 //! one must deliver every message exactly once, with re-sends. Needs root, `ip` and `nft`.
-//! Port: 7761.
+//!
+//! On one host, without any loss rule: a burst of 30 demonstration-sized (112 KB) messages
+//! published back to back, and one 4 MB message, to a receiver whose socket buffer they
+//! overflow (what the issue measured: 2 to 24 of 30 arrived, a 4 MB one never). Ports 7761, 7765.
 
 mod common;
 
@@ -25,10 +28,10 @@ const N: usize = 10;
 const SIZE: usize = 1 << 20;
 const URL: &str = "udpm://239.255.76.67:7761?ttl=1&recv_buf_size=4194304";
 
-/// Message `i` of `channel`: SIZE pseudo-random bytes (xorshift), different for every pair.
-fn payload(channel: &str, i: usize) -> Vec<u8> {
+/// Message `i` of `channel`: `size` pseudo-random bytes (xorshift), different for every pair.
+fn payload(channel: &str, i: usize, size: usize) -> Vec<u8> {
     let mut x = fnv1a(format!("{channel}{i}").as_bytes()) | 1;
-    (0..SIZE)
+    (0..size)
         .map(|_| {
             x ^= x << 13;
             x ^= x >> 7;
@@ -38,9 +41,13 @@ fn payload(channel: &str, i: usize) -> Vec<u8> {
         .collect()
 }
 
-/// Publishes message i of both channels at its i-th timer (every 300 ms).
+/// Publishes `n` messages of `size` bytes on both channels: `per_tick` of each at every timer
+/// (every 300 ms).
 struct Sender {
     next: usize,
+    n: usize,
+    size: usize,
+    per_tick: usize,
 }
 
 impl Node for Sender {
@@ -58,11 +65,13 @@ impl Node for Sender {
         Ok(())
     }
     fn on_timer(&mut self, ctx: &mut Context<'_>, _: TimerId) -> Result<(), NodeError> {
-        if self.next < N {
-            for ch in ["BIG_ACKED", "BIG_ONCE"] {
-                ctx.publish_raw(ch, payload(ch, self.next));
+        for _ in 0..self.per_tick {
+            if self.next < self.n {
+                for ch in ["BIG_ACKED", "BIG_ONCE"] {
+                    ctx.publish_raw(ch, payload(ch, self.next, self.size));
+                }
+                self.next += 1;
             }
-            self.next += 1;
         }
         Ok(())
     }
@@ -90,21 +99,93 @@ impl Node for Receiver {
 }
 
 /// Runs `node` live in network namespace `ns` on a thread of its own.
+/// Runs `node` live in network namespace `ns` (None: this one) on a thread of its own.
 fn spawn_in<N: Node + Send + 'static>(
-    ns: &str,
+    ns: Option<&str>,
     node: N,
     opts: LiveOptions,
     stop: Arc<AtomicBool>,
-) -> std::thread::JoinHandle<()> {
-    let path = format!("/run/netns/{ns}");
+) -> std::thread::JoinHandle<nodes::runtime::NodeStats> {
+    let path = ns.map(|ns| format!("/run/netns/{ns}"));
     std::thread::spawn(move || {
-        let f = std::fs::File::open(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
-        // SAFETY: setns(2) on an open namespace file; it moves only this thread.
-        let r = unsafe { libc::setns(f.as_raw_fd(), libc::CLONE_NEWNET) };
-        assert_eq!(r, 0, "setns {path}: {}", std::io::Error::last_os_error());
-        let lcm = Arc::new(nodes::lcm::Lcm::new(URL).expect("LCM in the namespace"));
-        run_live_on(node, &opts, lcm, stop).expect("the node ran");
+        if let Some(path) = path {
+            let f = std::fs::File::open(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
+            // SAFETY: setns(2) on an open namespace file; it moves only this thread.
+            let r = unsafe { libc::setns(f.as_raw_fd(), libc::CLONE_NEWNET) };
+            assert_eq!(r, 0, "setns {path}: {}", std::io::Error::last_os_error());
+        }
+        let lcm = Arc::new(nodes::lcm::Lcm::new(&opts.url).expect("LCM"));
+        run_live_on(node, &opts, lcm, stop).expect("the node ran")
     })
+}
+
+/// What one run of a sender and a receiver gave.
+struct Outcome {
+    /// Hashes handed to the receiver per channel, in arrival order, and whether all were whole.
+    got: Vec<(String, u64, usize)>,
+    tx: std::collections::BTreeMap<String, u64>,
+    rx: std::collections::BTreeMap<String, u64>,
+    /// The sender's errors (a message given up is one).
+    tx_errors: u64,
+    seconds: f64,
+}
+
+impl Outcome {
+    fn of(&self, ch: &str) -> Vec<u64> {
+        self.got.iter().filter(|g| g.0 == ch).map(|g| g.1).collect()
+    }
+    /// Every message of BIG_ACKED exactly once, whole.
+    fn assert_exactly_once(&self, n: usize, size: usize) {
+        let mut acked = self.of("BIG_ACKED");
+        let arrival = acked.clone();
+        acked.sort();
+        let mut want: Vec<u64> = (0..n).map(|i| fnv1a(&payload("BIG_ACKED", i, size))).collect();
+        want.sort();
+        assert_eq!(acked, want, "every tracked message exactly once (arrival order {arrival:x?})");
+        assert!(self.got.iter().all(|g| g.2 == size), "a message arrived cut");
+        assert_eq!((self.tx["acknowledged"], self.tx["unacknowledged"]), (n as u64, 0), "{:?}", self.tx);
+    }
+}
+
+/// Runs a sender (in `hosts.0`) and a receiver (in `hosts.1`) on `url` until the sender has
+/// every tracked message acknowledged or given up.
+fn run(url: &str, hosts: (Option<&str>, Option<&str>), sender: Sender, max_tries: u32) -> Outcome {
+    let dir = tempfile::tempdir().unwrap();
+    let (tx_report, rx_report): (PathBuf, PathBuf) = (dir.path().join("tx.json"), dir.path().join("rx.json"));
+    let n = sender.n as u64;
+    let mut tx_delivery = DeliveryOptions::new("tx").must_hear("BIG_ACKED", &["rx"]);
+    tx_delivery.max_tries = max_tries;
+    let opts = |d: DeliveryOptions, report: &Path| LiveOptions {
+        url: url.into(),
+        delivery: Some(d),
+        delivery_report: Some(report.to_path_buf()),
+        ..LiveOptions::default()
+    };
+    let got: Got = Arc::default();
+    let stop = Arc::new(AtomicBool::new(false));
+    let rx = spawn_in(
+        hosts.1,
+        Receiver { got: got.clone() },
+        opts(DeliveryOptions::new("rx").acknowledge("BIG_ACKED"), &rx_report),
+        stop.clone(),
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    let tx = spawn_in(hosts.0, sender, opts(tx_delivery, &tx_report), stop.clone());
+    let t0 = Instant::now();
+    let settled = |r: &DeliveryReport| {
+        r.channels.get("BIG_ACKED").is_some_and(|c| c["acknowledged"] + c["unacknowledged"] == n)
+    };
+    while !report(&tx_report).is_some_and(|r| settled(&r)) && t0.elapsed() < Duration::from_secs(90) {
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let seconds = t0.elapsed().as_secs_f64();
+    std::thread::sleep(Duration::from_millis(500));
+    stop.store(true, Ordering::Relaxed);
+    let tx_errors = tx.join().unwrap().errors;
+    rx.join().unwrap();
+    let got = got.lock().unwrap().clone();
+    let counts = |p: &Path| report(p).and_then(|r| r.channels.get("BIG_ACKED").cloned()).unwrap_or_default();
+    Outcome { got, tx: counts(&tx_report), rx: counts(&rx_report), tx_errors, seconds }
 }
 
 fn report(path: &Path) -> Option<DeliveryReport> {
@@ -115,68 +196,58 @@ fn report(path: &Path) -> Option<DeliveryReport> {
 fn one_megabyte_messages_over_a_lossy_link_arrive_exactly_once() {
     let prefix = common::prefix("rd");
     let up = common::up(&prefix, &["--hosts", "2", "--loss", "5"]).expect("cdsp netns up");
-    let dir = tempfile::tempdir().unwrap();
-    let (tx_report, rx_report): (PathBuf, PathBuf) = (dir.path().join("tx.json"), dir.path().join("rx.json"));
-    let mut tx_delivery = DeliveryOptions::new("tx").must_hear("BIG_ACKED", &["rx"]);
-    tx_delivery.max_tries = 20;
-    let opts = |d: DeliveryOptions, report: &Path| LiveOptions {
-        url: URL.into(),
-        delivery: Some(d),
-        delivery_report: Some(report.to_path_buf()),
-        ..LiveOptions::default()
-    };
-    let got: Got = Arc::default();
-    let stop = Arc::new(AtomicBool::new(false));
-    let rx = spawn_in(
-        &format!("{prefix}-h2"),
-        Receiver { got: got.clone() },
-        opts(DeliveryOptions::new("rx").acknowledge("BIG_ACKED"), &rx_report),
-        stop.clone(),
-    );
-    std::thread::sleep(Duration::from_millis(300));
-    let tx =
-        spawn_in(&format!("{prefix}-h1"), Sender { next: 0 }, opts(tx_delivery, &tx_report), stop.clone());
-
-    // Until the sender has every message acknowledged or given up (its counts file says so).
-    let t0 = Instant::now();
-    let settled = |r: &DeliveryReport| {
-        r.channels.get("BIG_ACKED").is_some_and(|c| c["acknowledged"] + c["unacknowledged"] == N as u64)
-    };
-    while !report(&tx_report).is_some_and(|r| settled(&r)) && t0.elapsed() < Duration::from_secs(90) {
-        std::thread::sleep(Duration::from_millis(200));
-    }
-    std::thread::sleep(Duration::from_millis(500));
-    stop.store(true, Ordering::Relaxed);
-    tx.join().unwrap();
-    rx.join().unwrap();
+    let (h1, h2) = (format!("{prefix}-h1"), format!("{prefix}-h2"));
+    let sender = Sender { next: 0, n: N, size: SIZE, per_tick: 1 };
+    let o = run(URL, (Some(&h1), Some(&h2)), sender, 20);
     drop(up);
-
-    let got = got.lock().unwrap().clone();
-    let of = |ch: &str| -> Vec<u64> { got.iter().filter(|g| g.0 == ch).map(|g| g.1).collect() };
-    let want: Vec<u64> = (0..N).map(|i| fnv1a(&payload("BIG_ACKED", i))).collect();
-    let mut acked = of("BIG_ACKED");
-    let arrival = acked.clone();
-    acked.sort();
-    let mut sorted_want = want.clone();
-    sorted_want.sort();
-    assert_eq!(acked, sorted_want, "every tracked message exactly once (arrival order {arrival:x?})");
-    assert!(got.iter().all(|g| g.2 == SIZE), "a message arrived cut");
-    let tx_counts = report(&tx_report).expect("the sender's counts").channels["BIG_ACKED"].clone();
-    let rx_counts = report(&rx_report).expect("the receiver's counts").channels["BIG_ACKED"].clone();
     eprintln!(
         "1 MB messages at 5 % datagram loss: tracked {N}/{N} delivered once, {} re-sent copies, {} \
          duplicates not delivered again; untracked {}/{N} arrived ({:.1} s)",
-        tx_counts["resent"],
-        rx_counts["duplicates"],
-        of("BIG_ONCE").len(),
-        t0.elapsed().as_secs_f64()
+        o.tx["resent"],
+        o.rx["duplicates"],
+        o.of("BIG_ONCE").len(),
+        o.seconds
     );
-    assert_eq!((tx_counts["acknowledged"], tx_counts["unacknowledged"]), (N as u64, 0), "{tx_counts:?}");
-    assert!(
-        tx_counts["resent"] > 0,
-        "no copy was re-sent at 5 % loss: is the loss rule in place? {tx_counts:?}"
-    );
+    o.assert_exactly_once(N, SIZE);
+    assert!(o.tx["resent"] > 0, "no copy was re-sent at 5 % loss: is the loss rule in place? {:?}", o.tx);
     // The same messages sent once: each arrives whole with probability 0.95^16 ≈ 0.44.
-    let once = of("BIG_ONCE").len();
-    assert!(once < N, "all {N} untracked 1 MB messages arrived: the link lost nothing");
+    assert!(o.of("BIG_ONCE").len() < N, "all {N} untracked 1 MB messages arrived: the link lost nothing");
+}
+
+/// One host, no loss rule: what overflows is the receiver's socket buffer. 30 messages of 112 KB
+/// in one burst (twice, once per channel: 6.7 MB against a 256 KB buffer); a 4 MB message alone
+/// against the lab's 4 MB buffer; and against the 256 KB one, where no copy can ever arrive whole: the
+/// sender gives up after its tries and counts an error.
+#[test]
+fn a_burst_that_overflows_the_receive_buffer_is_delivered_exactly_once() {
+    let small = "udpm://239.255.76.67:7765?ttl=0&recv_buf_size=262144";
+    let o = run(small, (None, None), Sender { next: 0, n: 30, size: 112_000, per_tick: 30 }, 12);
+    eprintln!(
+        "30 x 112 KB in one burst, 256 KB buffer: tracked 30/30 once, {} re-sent; untracked {}/30 arrived ({:.1} s)",
+        o.tx["resent"],
+        o.of("BIG_ONCE").len(),
+        o.seconds
+    );
+    o.assert_exactly_once(30, 112_000);
+    assert_eq!(o.tx_errors, 0);
+
+    let url = "udpm://239.255.76.67:7767?ttl=0&recv_buf_size=4194304";
+    let big = run(url, (None, None), Sender { next: 0, n: 1, size: 4 << 20, per_tick: 1 }, 12);
+    eprintln!(
+        "4 MB alone, 4 MB buffer: tracked 1/1 once, {} re-sent; untracked {}/1 arrived ({:.1} s)",
+        big.tx["resent"],
+        big.of("BIG_ONCE").len(),
+        big.seconds
+    );
+    big.assert_exactly_once(1, 4 << 20);
+
+    let never = run(small, (None, None), Sender { next: 0, n: 1, size: 4 << 20, per_tick: 1 }, 3);
+    eprintln!("4 MB alone, 256 KB buffer: {:?} after {:.1} s", never.tx, never.seconds);
+    assert!(never.of("BIG_ACKED").is_empty(), "a 4 MB message through a 256 KB buffer");
+    assert_eq!(
+        (never.tx["unacknowledged"], never.tx["resent"], never.tx_errors),
+        (1, 2, 1),
+        "{:?}",
+        never.tx
+    );
 }
