@@ -11,8 +11,10 @@
 //! live executor counts it as the node's error, so the heartbeat names the channel and the
 //! silent peers).
 //!
-//! The receiving side, [`Receiver`], acknowledges every copy that arrives and hands the node only
-//! the first: a message is identified by its channel and the FNV-1a hash of its bytes. Every
+//! The receiving side, [`Receiver`], hands the node only the first copy that arrives and
+//! acknowledges it once the node has handled it (so an acknowledged message is one whose handler
+//! ran, with whatever it persisted on disk: a node killed between receiving and handling gets
+//! the next copy after its restart), and every later copy at once: a message is identified by its channel and the FNV-1a hash of its bytes. Every
 //! reliable message of the lab carries its id (demo id, request id, plan id) and its publisher's
 //! clock, so equal bytes on one channel are one message and a re-sent copy is recognised; the
 //! node sees it exactly once. The receiver remembers the last [`DEDUP_WINDOW`] hashes per channel.
@@ -29,20 +31,22 @@
 //! tx.sent(0, "TRAIN_STATUS", b"queued #1");
 //! // Nothing came back: re-sent after 200 ms.
 //! assert!(matches!(tx.due(200_000).as_slice(), [Event::Resend { .. }]));
-//! // The demonstrator hears the copy; it acknowledges, and the trainer stops.
+//! // The demonstrator hears the copy, handles it and acknowledges; the trainer stops.
 //! let mut rx = Receiver::new(&DeliveryOptions::new("demonstrator").acknowledge("TRAIN_STATUS"));
-//! let Received { deliver, ack } = rx.receive(210_000, "TRAIN_STATUS", b"queued #1");
+//! let Received { deliver, .. } = rx.receive(210_000, "TRAIN_STATUS", b"queued #1");
 //! assert!(deliver);
-//! tx.acknowledged(&ack.unwrap());
+//! let ack = rx.handled(211_000, "TRAIN_STATUS", b"queued #1").unwrap();
+//! tx.acknowledged(&ack);
 //! assert_eq!(tx.pending(), 0);
 //! assert_eq!(tx.stats()["TRAIN_STATUS"].resent, 1);
 //! // A later copy is acknowledged again but not delivered twice.
-//! assert!(!rx.receive(400_000, "TRAIN_STATUS", b"queued #1").deliver);
+//! let again = rx.receive(400_000, "TRAIN_STATUS", b"queued #1");
+//! assert!(!again.deliver && again.ack.is_some());
 //! ```
 
 use lcmtypes::cdsp::DeliveryAck;
 use serde::Serialize;
-use std::collections::{BTreeMap, BTreeSet, HashSet, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, HashMap, VecDeque};
 
 /// The channel acknowledgements travel on (the session URL).
 pub const ACK_CHANNEL: &str = "DELIVERY_ACK";
@@ -314,11 +318,12 @@ pub struct Received {
 #[derive(Default)]
 struct Seen {
     order: VecDeque<u64>,
-    set: HashSet<u64>,
-    copies: BTreeMap<u64, i32>,
+    /// Copies received of each remembered message, and whether the node has handled it.
+    state: HashMap<u64, (i32, bool)>,
 }
 
-/// The receiving side: acknowledges every copy, delivers each message once.
+/// The receiving side: delivers each message once, acknowledges it once the node has handled
+/// it ([`Receiver::handled`]) and every copy after that.
 pub struct Receiver {
     node: String,
     acks: BTreeSet<String>,
@@ -339,7 +344,22 @@ impl Receiver {
         }
     }
 
-    /// A copy of a message on `channel` arrived at `now`.
+    fn ack(&mut self, now: i64, channel: &str, hash: u64, size: usize, copies: i32) -> DeliveryAck {
+        self.stats.entry(channel.to_owned()).or_default().acks_sent += 1;
+        DeliveryAck {
+            utime: now,
+            node: self.node.clone(),
+            channel: channel.to_owned(),
+            hash: hash as i64,
+            size: size.min(i32::MAX as usize) as i32,
+            copies,
+        }
+    }
+
+    /// A copy of a message on `channel` arrived at `now`. The first copy is delivered (and
+    /// acknowledged when [`Receiver::handled`] says the node is done with it); a later copy is
+    /// not delivered, and acknowledged at once if the node has handled the message (its
+    /// acknowledgement was lost), else left to that acknowledgement.
     pub fn receive(&mut self, now: i64, channel: &str, data: &[u8]) -> Received {
         let acknowledge = self.acks.contains(channel);
         if !acknowledge && !self.quiet.contains(channel) {
@@ -347,46 +367,48 @@ impl Receiver {
         }
         let hash = fnv1a(data);
         let seen = self.seen.entry(channel.to_owned()).or_default();
-        let first = seen.set.insert(hash);
+        let first = !seen.state.contains_key(&hash);
         if first {
             seen.order.push_back(hash);
             if seen.order.len() > DEDUP_WINDOW {
                 if let Some(old) = seen.order.pop_front() {
-                    seen.set.remove(&old);
-                    seen.copies.remove(&old);
+                    seen.state.remove(&old);
                 }
             }
         }
-        let copies = seen.copies.entry(hash).or_insert(0);
-        *copies = copies.saturating_add(1);
-        let copies = *copies;
-        let st = self.stats.entry(channel.to_owned()).or_default();
+        // A channel nobody acknowledges is "handled" on arrival: only duplicates matter there.
+        let entry = seen.state.entry(hash).or_insert((0, !acknowledge));
+        entry.0 = entry.0.saturating_add(1);
+        let (copies, handled) = *entry;
         if !first {
-            st.duplicates += 1;
+            self.stats.entry(channel.to_owned()).or_default().duplicates += 1;
         }
-        if !acknowledge {
-            return Received { deliver: first, ack: None };
-        }
-        st.acks_sent += 1;
-        let ack = DeliveryAck {
-            utime: now,
-            node: self.node.clone(),
-            channel: channel.to_owned(),
-            hash: hash as i64,
-            size: data.len().min(i32::MAX as usize) as i32,
-            copies,
-        };
-        Received { deliver: first, ack: Some(ack) }
+        let ack =
+            (acknowledge && !first && handled).then(|| self.ack(now, channel, hash, data.len(), copies));
+        Received { deliver: first, ack }
     }
 
-    /// Forget that a message was delivered (the node's inbox refused it: the next copy must get
-    /// through).
+    /// The node has handled the message (its handler returned, whatever it decided): the
+    /// acknowledgement to publish, if the channel is acknowledged.
+    pub fn handled(&mut self, now: i64, channel: &str, data: &[u8]) -> Option<DeliveryAck> {
+        if !self.acks.contains(channel) {
+            return None;
+        }
+        let hash = fnv1a(data);
+        let entry = self.seen.get_mut(channel)?.state.get_mut(&hash)?;
+        entry.1 = true;
+        let copies = entry.0;
+        Some(self.ack(now, channel, hash, data.len(), copies))
+    }
+
+    /// Forget a message that was delivered but never reached the node (the inbox refused it or
+    /// pushed it out): the next copy must get through.
     pub fn forget(&mut self, channel: &str, data: &[u8]) {
         if let Some(s) = self.seen.get_mut(channel) {
             let h = fnv1a(data);
-            s.set.remove(&h);
-            s.copies.remove(&h);
-            s.order.retain(|x| *x != h);
+            if s.state.remove(&h).is_some() {
+                s.order.retain(|x| *x != h);
+            }
         }
     }
 
@@ -567,11 +589,16 @@ mod tests {
                         continue;
                     }
                     let r = rx.receive(now, &ch, &data);
-                    if r.deliver {
+                    // The node handles the first copy at once; its acknowledgement, or that
+                    // of a later copy, travels back over the same lossy link.
+                    let ack = if r.deliver {
                         got.push(data.clone());
-                    }
+                        rx.handled(now, &ch, &data)
+                    } else {
+                        r.ack
+                    };
                     if rng.gen::<f64>() >= loss {
-                        tx.acknowledged(&r.ack.unwrap());
+                        tx.acknowledged(&ack.unwrap());
                     }
                 }
             }
@@ -593,11 +620,19 @@ mod tests {
     }
 
     #[test]
-    fn a_receiver_forgets_old_hashes_and_what_it_was_told_to() {
+    fn a_receiver_acknowledges_what_was_handled_and_forgets_what_it_is_told_to() {
         let mut rx = Receiver::new(&DeliveryOptions::new("t").acknowledge("A"));
-        assert!(rx.receive(0, "A", b"m").deliver);
-        assert!(!rx.receive(0, "A", b"m").deliver);
-        assert_eq!(rx.receive(0, "A", b"m").ack.unwrap().copies, 3);
+        let first = rx.receive(0, "A", b"m");
+        assert!(first.deliver && first.ack.is_none(), "not acknowledged before it is handled");
+        // A copy while the first waits in the inbox: neither delivered nor acknowledged.
+        assert_eq!(rx.receive(0, "A", b"m"), Received { deliver: false, ack: None });
+        assert_eq!(rx.handled(1, "A", b"m").unwrap().copies, 2);
+        // A copy after that: its acknowledgement was lost, so acknowledged again at once.
+        let late = rx.receive(2, "A", b"m");
+        assert_eq!((late.deliver, late.ack.unwrap().copies), (false, 3));
+        assert_eq!(rx.stats()["A"].acks_sent, 2);
+        assert_eq!(rx.handled(3, "A", b"never received"), None);
+        // Pushed out of the inbox unhandled: the next copy is delivered.
         rx.forget("A", b"m");
         assert!(rx.receive(0, "A", b"m").deliver);
         assert!(rx.receive(0, "B", b"m").ack.is_none());

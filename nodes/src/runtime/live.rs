@@ -11,8 +11,9 @@
 //!
 //! With [`LiveOptions::delivery`] the reliable channels are acknowledged and re-sent
 //! ([`super::delivery`]): the node's messages on channels peers must hear are published again
-//! until acknowledged or given up (a give-up is the node's error, named in its heartbeat); copies
-//! arriving on channels it acknowledges are acknowledged, and handed to the node once. The
+//! until acknowledged or given up (a give-up is the node's error, named in its heartbeat); a
+//! message arriving on a channel it acknowledges is handed to the node once and acknowledged
+//! when its handler has run, later copies dropped (and acknowledged). The
 //! recordings hold what the node saw and published, never the copies.
 //!
 //! ```no_run
@@ -29,6 +30,7 @@ use super::receive::{spawn_receiver_with, InboxPolicy, PolicyFn, SharedDelivery}
 use super::{Node, NodeHost, NodeStats, Outgoing};
 use crate::lcm::eventlog::{EventLog, LogEvent};
 use crate::lcm::{Lcm, LcmError};
+use lcmtypes::LcmMessage;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -245,6 +247,14 @@ pub fn run_live_host<N: Node>(
                         })?;
                     }
                     let out = host.deliver(t, &m.channel, &m.data);
+                    // Handled (whatever the node decided, and with what it persisted on disk):
+                    // now it is acknowledged.
+                    let ack = delivery
+                        .as_ref()
+                        .and_then(|d| d.receiver().handled(wall_utime(), &m.channel, &m.data));
+                    if let Some(a) = ack.and_then(|a| a.encode().ok()) {
+                        lcm.publish(super::delivery::ACK_CHANNEL, &a)?;
+                    }
                     emit(out, &mut outputs)?;
                 }
                 None => {

@@ -108,6 +108,13 @@ impl Inbox {
     /// Queues one message by its channel's policy; `false` when it was refused (a queue
     /// message larger than its channel's byte limit).
     pub fn push(&self, m: ReceivedMessage) -> bool {
+        self.push_evicting(m).0
+    }
+
+    /// As [`Inbox::push`], also returning the queue messages it pushed out to make room (never
+    /// handed to the node).
+    pub fn push_evicting(&self, m: ReceivedMessage) -> (bool, Vec<ReceivedMessage>) {
+        let mut evicted = Vec::new();
         let mut s = self.lock();
         match (self.policy)(&m.channel) {
             InboxPolicy::Latest { .. } => {
@@ -121,7 +128,7 @@ impl Inbox {
             InboxPolicy::Queue { max, max_bytes } => {
                 if m.data.len() > max_bytes {
                     s.drops.overflow += 1;
-                    return false;
+                    return (false, evicted);
                 }
                 let ch = m.channel.clone();
                 let State { queues, drops, order, .. } = &mut *s;
@@ -132,6 +139,7 @@ impl Inbox {
                     let old = q.pop_front().expect("not empty");
                     *bytes -= old.data.len();
                     drops.overflow += 1;
+                    evicted.push(old);
                 }
                 *bytes += m.data.len();
                 q.push_back(m);
@@ -140,7 +148,7 @@ impl Inbox {
         }
         drop(s);
         self.ready.notify_one();
-        true
+        (true, evicted)
     }
 
     fn pop_locked(s: &mut State) -> Option<ReceivedMessage> {
@@ -204,9 +212,10 @@ pub fn spawn_receiver(
 }
 
 /// The live executor's acknowledged delivery ([`super::delivery`]), shared by its two threads:
-/// the receive thread acknowledges and de-duplicates as copies arrive (a node busy training
-/// still acknowledges at once) and hands acknowledgements of the node's own messages to the
-/// sender; the node's thread publishes, re-sends and gives up.
+/// the receive thread de-duplicates copies as they arrive, answers copies of messages already
+/// handled, and hands acknowledgements of the node's own messages to the sender; the node's
+/// thread acknowledges each message once its handler has run, and publishes, re-sends and
+/// gives up.
 pub struct SharedDelivery {
     /// The publishing side.
     pub sender: Mutex<Sender>,
@@ -236,10 +245,11 @@ impl SharedDelivery {
     }
 }
 
-/// As [`spawn_receiver`], with acknowledged delivery: every copy on a channel `delivery`
-/// acknowledges is acknowledged on [`ACK_CHANNEL`] (published by the receive thread between two
-/// `lcm_handle` calls, never from inside LCM's callback) and only the first goes into the inbox;
-/// acknowledgements of this node's own messages go to its sender.
+/// As [`spawn_receiver`], with acknowledged delivery: of the copies on a channel `delivery`
+/// de-duplicates only the first goes into the inbox (the node's thread acknowledges it once
+/// handled); a copy of a message already handled is acknowledged on [`ACK_CHANNEL`] by this
+/// thread (between two `lcm_handle` calls, never from inside LCM's callback); acknowledgements
+/// of this node's own messages go to its sender.
 pub fn spawn_receiver_with(
     lcm: Arc<Lcm>,
     channels: &[String],
@@ -259,10 +269,17 @@ pub fn spawn_receiver_with(
             };
             let now = super::live::wall_utime();
             let r = d.receiver().receive(now, &m.channel, &m.data);
-            if r.deliver && !inbox.push(m.clone()) {
-                // Refused by the inbox: not acknowledged, so that the publisher tries again.
-                d.receiver().forget(&m.channel, &m.data);
-                return;
+            if r.deliver {
+                // Refused or pushed out by the inbox, a message never reaches the node: it is
+                // forgotten (not acknowledged), so that the publisher's next copy gets through.
+                let (accepted, evicted) = inbox.push_evicting(m.clone());
+                let mut rx = d.receiver();
+                if !accepted {
+                    rx.forget(&m.channel, &m.data);
+                }
+                for e in evicted {
+                    rx.forget(&e.channel, &e.data);
+                }
             }
             if let Some(a) = r.ack {
                 acks_out.lock().unwrap_or_else(|e| e.into_inner()).push(a);
