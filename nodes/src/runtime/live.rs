@@ -214,7 +214,12 @@ pub fn run_live_host<N: Node>(
                 let events = d.sender().due(now);
                 for e in events {
                     match e {
-                        Event::Resend { channel, data } => lcm.publish(&channel, &data)?,
+                        // A copy that cannot go out now is one more try lost, not the node's end.
+                        Event::Resend { channel, data } => {
+                            if let Err(e) = lcm.publish(&channel, &data) {
+                                host.transport_error(&format!("re-sending on {channel}: {e}"));
+                            }
+                        }
                         gave_up @ Event::GaveUp { .. } => host.transport_error(&gave_up.to_string()),
                     }
                 }
@@ -253,7 +258,8 @@ pub fn run_live_host<N: Node>(
                         .as_ref()
                         .and_then(|d| d.receiver().handled(wall_utime(), &m.channel, &m.data));
                     if let Some(a) = ack.and_then(|a| a.encode().ok()) {
-                        lcm.publish(super::delivery::ACK_CHANNEL, &a)?;
+                        // Lost or not sent, it is answered again with the publisher's next copy.
+                        let _ = lcm.publish(super::delivery::ACK_CHANNEL, &a);
                     }
                     emit(out, &mut outputs)?;
                 }
