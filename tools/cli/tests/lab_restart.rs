@@ -6,8 +6,10 @@
 //! file, `OUT/logs/<node>.status`, naming the recording or the plan); the process is the child
 //! whose command line is the node's binary with `--spec OUT/session.toml`. Each asserts every trial
 //! accounted for, the demonstrations and model on disk, every acknowledged request answered, and
-//! `report.json`'s `restarts` naming what was repeated. Ports 7941, 7943, 7945 (and their ack
-//! ports); run inside a network namespace of its own like every udpm test.
+//! `report.json`'s `restarts` naming what was repeated. The trainer's test also runs live
+//! (`--realtime`, acknowledged delivery: the restarted trainer answers over the same re-sending
+//! channels). Ports 7941, 7943, 7945, 7947 (and their ack ports); run inside a network namespace
+//! of its own like every udpm test.
 
 mod common;
 
@@ -20,9 +22,15 @@ const REDUCED: [&str; 8] = ["--tasks", "wire-insertion", "--demos", "3", "--tria
 
 /// Starts the reduced session on `port` into `out`.
 fn start(out: &Path, port: u16) -> Child {
+    start_with(out, port, &[])
+}
+
+/// As [`start`], with more `cdsp lab` flags.
+fn start_with(out: &Path, port: u16, extra: &[&str]) -> Child {
     common::cdsp()
         .arg("lab")
         .args(REDUCED)
+        .args(extra)
         .args(["--port", &port.to_string(), "--out"])
         .arg(out)
         .stdout(std::process::Stdio::null())
@@ -60,16 +68,16 @@ fn kill_when(session: &mut Child, node: &str, out: &Path, ready: impl Fn() -> bo
     pids[0]
 }
 
-/// Waits for the session (at most 60 s more) and returns its report.
+/// Waits for the session (at most 90 s more) and returns its report.
 fn finish(mut session: Child, out: &Path, killed: (&str, i32)) -> Value {
     let t0 = Instant::now();
     let st = loop {
         if let Some(st) = session.try_wait().unwrap() {
             break st;
         }
-        if t0.elapsed() > Duration::from_secs(60) {
+        if t0.elapsed() > Duration::from_secs(90) {
             let _ = session.kill();
-            panic!("the session did not end within 60 s of the kill; logs in {}", out.join("logs").display());
+            panic!("the session did not end within 90 s of the kill; logs in {}", out.join("logs").display());
         }
         std::thread::sleep(Duration::from_millis(50));
     };
@@ -121,6 +129,23 @@ fn a_trainer_killed_during_training_answers_the_request_it_had_accepted() {
     assert!(t["training"].as_str().unwrap().starts_with("certified and published"), "{r}");
     // Answered, so no longer owed.
     assert!(!contains(&journal, "request_id"), "{}", std::fs::read_to_string(&journal).unwrap());
+}
+
+#[test]
+fn a_live_trainer_killed_during_training_answers_the_request_it_had_accepted() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("s");
+    let mut session = start_with(&out, 7947, &["--realtime"]);
+    let journal = out.join("state/trainer/journal.json");
+    let pid = kill_when(&mut session, "trainer", &out, || {
+        contains(&journal, "request_id") && !out.join("models/wire-insertion.json").exists()
+    });
+    let r = finish(session, &out, ("trainer", pid));
+    complete(&r, &out);
+    assert_eq!(r["mode"], "realtime", "{r}");
+    assert_eq!(r["restarts"]["trainer"]["restarts"], 1, "{r}");
+    assert_eq!(r["restarts"]["trainer"]["retrained_requests"], 1, "{r}");
+    assert!(r.get("unacknowledged").is_none(), "a message was given up: {r}");
 }
 
 #[test]
