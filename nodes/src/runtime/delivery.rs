@@ -12,12 +12,14 @@
 //! silent peers).
 //!
 //! The receiving side, [`Receiver`], hands the node only the first copy that arrives and
-//! acknowledges it once the node has handled it (so an acknowledged message is one whose handler
-//! ran, with whatever it persisted on disk: a node killed between receiving and handling gets
-//! the next copy after its restart), and every later copy at once: a message is identified by its channel and the FNV-1a hash of its bytes. Every
-//! reliable message of the lab carries its id (demo id, request id, plan id) and its publisher's
-//! clock, so equal bytes on one channel are one message and a re-sent copy is recognised; the
-//! node sees it exactly once. The receiver remembers the last [`DEDUP_WINDOW`] hashes per channel.
+//! acknowledges it once the node has handled it: an acknowledged message is one whose handler
+//! ran, with whatever it persisted on disk, so a node killed between receiving and handling gets
+//! the next copy after its restart. A copy of a message already handled is acknowledged at once
+//! (the first acknowledgement was lost). A message is identified by its channel and the FNV-1a
+//! hash of its bytes: every reliable message of the lab carries its id (demo id, request id, plan
+//! id) and its publisher's clock, so equal bytes on one channel are one message and a re-sent
+//! copy is recognised; the node sees it exactly once. The receiver remembers the last
+//! [`DEDUP_WINDOW`] hashes per channel.
 //!
 //! Nothing here reads a clock or a socket: times are µs passed in, and the executor publishes
 //! what the core returns ([`super::live`]).
