@@ -32,6 +32,7 @@ fn main() -> anyhow::Result<()> {
         return Ok(());
     }
     let cfg = GeneratorConfig { timeout_s: a.timeout_s, ..GeneratorConfig::default() };
+    cfg.check().map_err(|e| anyhow::anyhow!("--timeout-s {}: {e}", a.timeout_s))?;
     nodes::shell::run(PoseGenerator::new(cfg), &a.common.shell(Mode::Follower))?;
     Ok(())
 }
