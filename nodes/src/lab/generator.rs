@@ -13,8 +13,9 @@
 //! `resync` from the reference (a push, an arm held out of reach) the reference restarts from the
 //! measured pose, so a pushed arm continues from where it is; a new goal mid-motion keeps the
 //! reference and ω and is followed smoothly. `PLAN_STATUS` reports CONVERGED with the
-//! final errors, or FAILED and why (no model for the task, bad goal, timeout); RUNNING is meant
-//! at 2 Hz but never sent (see `on_endpoint`).
+//! final errors, or FAILED and why (no model for the task, bad goal, timeout); the running plan
+//! (its id and task) is in the heartbeat's status, not on `PLAN_STATUS` (a reliable channel: every message
+//! on it is acknowledged in live sessions).
 //!
 //! Restarted within a session ([`PoseGenerator::with_restart`]: the file in its state directory
 //! that marks its start and names the plan it last accepted), it reloads the models the trainer
@@ -126,7 +127,6 @@ struct Plan {
     t0: Option<i64>,
     last_t: Option<i64>,
     settled: u32,
-    last_status: i64,
 }
 
 /// The generator. See the module docs.
@@ -324,7 +324,6 @@ impl PoseGenerator {
             t0: None,
             last_t: None,
             settled: 0,
-            last_status: i64::MIN,
         });
         Ok(())
     }
@@ -444,17 +443,6 @@ impl PoseGenerator {
         };
         ctx.publish(&reg::POSE_COMMAND, &cmd)?;
         self.commands += 1;
-        // Known defect, kept so that sessions stay comparable: `last_status` starts at i64::MIN,
-        // so `now - last_status` wraps negative in release builds (and panics in debug ones) and
-        // no RUNNING status is ever sent. Fixing it adds RUNNING messages to every session.
-        if now - plan.last_status >= 500_000 {
-            plan.last_status = now;
-            let p = self.plan.as_ref().expect("plan");
-            ctx.publish(
-                &reg::PLAN_STATUS,
-                &status_msg(p, &arm, now, cdsp::PlanStatus::RUNNING, pe, oe, String::new()),
-            )?;
-        }
         Ok(())
     }
 }

@@ -264,7 +264,7 @@ registry! {
     "Drive the arm to a goal pose with a task's model."
     PLAN_REQUEST: cdsp::PlanRequest, from [N(Demonstrator)], to [N(PoseGenerator)],
         Rate::Event { when: "a trial starts or its goal moves" }, Reliable, Session, recorded: true;
-    "A plan's convergence or failure (the RUNNING status the generator means to send at 2 Hz never goes out: its first-status test overflows)."
+    "A plan's convergence or failure (the running plan is in the generator's heartbeat)."
     PLAN_STATUS: cdsp::PlanStatus, from [N(PoseGenerator)], to [N(Demonstrator)],
         Rate::Event { when: "a plan converges or fails" }, Reliable, Session, recorded: true;
     "Ends a lockstep session (the driver stops the clock)."
