@@ -4,6 +4,8 @@
 //! than 50 mm and no joint hits its limit (issue 17; docs/lab.md, "IK branch switches"). Port
 //! 7871 (and its ack port 7872).
 
+mod common;
+
 use std::f64::consts::FRAC_PI_2;
 
 #[test]
@@ -19,7 +21,7 @@ fn block_assembly_at_the_earlier_goal_turn_succeeds_without_a_swing() {
     )
     .unwrap();
     let out = dir.path().join("run");
-    let st = std::process::Command::new(env!("CARGO_BIN_EXE_cdsp"))
+    let st = common::cdsp()
         .args(["lab", "--spec"])
         .arg(&spec)
         .args(["--port", "7871", "--out"])
