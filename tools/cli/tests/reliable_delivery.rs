@@ -10,7 +10,8 @@
 //!
 //! On one host, without any loss rule: a burst of 30 demonstration-sized (112 KB) messages
 //! published back to back, and one 4 MB message, to a receiver whose socket buffer they
-//! overflow (what the issue measured: 2 to 24 of 30 arrived, a 4 MB one never). Ports 7761, 7765.
+//! overflow (what the issue measured: 2 to 24 of 30 arrived, a 4 MB one never); and a receiver
+//! that starts 3 s after the messages were first published. Ports 7761, 7765, 7767, 7769.
 
 mod common;
 
@@ -150,6 +151,17 @@ impl Outcome {
 /// Runs a sender (in `hosts.0`) and a receiver (in `hosts.1`) on `url` until the sender has
 /// every tracked message acknowledged or given up.
 fn run(url: &str, hosts: (Option<&str>, Option<&str>), sender: Sender, max_tries: u32) -> Outcome {
+    run_late(url, hosts, sender, max_tries, None)
+}
+
+/// As [`run`]; with `late`, the receiver starts that long after the sender (else 300 ms before).
+fn run_late(
+    url: &str,
+    hosts: (Option<&str>, Option<&str>),
+    sender: Sender,
+    max_tries: u32,
+    late: Option<Duration>,
+) -> Outcome {
     let dir = tempfile::tempdir().unwrap();
     let (tx_report, rx_report): (PathBuf, PathBuf) = (dir.path().join("tx.json"), dir.path().join("rx.json"));
     let n = sender.n as u64;
@@ -163,15 +175,27 @@ fn run(url: &str, hosts: (Option<&str>, Option<&str>), sender: Sender, max_tries
     };
     let got: Got = Arc::default();
     let stop = Arc::new(AtomicBool::new(false));
-    let rx = spawn_in(
-        hosts.1,
-        Receiver { got: got.clone() },
-        opts(DeliveryOptions::new("rx").acknowledge("BIG_ACKED"), &rx_report),
-        stop.clone(),
-    );
-    std::thread::sleep(Duration::from_millis(300));
-    let tx = spawn_in(hosts.0, sender, opts(tx_delivery, &tx_report), stop.clone());
+    let start_rx = || {
+        spawn_in(
+            hosts.1,
+            Receiver { got: got.clone() },
+            opts(DeliveryOptions::new("rx").acknowledge("BIG_ACKED"), &rx_report),
+            stop.clone(),
+        )
+    };
     let t0 = Instant::now();
+    let (rx, tx) = match late {
+        None => {
+            let rx = start_rx();
+            std::thread::sleep(Duration::from_millis(300));
+            (rx, spawn_in(hosts.0, sender, opts(tx_delivery, &tx_report), stop.clone()))
+        }
+        Some(d) => {
+            let tx = spawn_in(hosts.0, sender, opts(tx_delivery, &tx_report), stop.clone());
+            std::thread::sleep(d);
+            (start_rx(), tx)
+        }
+    };
     let settled = |r: &DeliveryReport| {
         r.channels.get("BIG_ACKED").is_some_and(|c| c["acknowledged"] + c["unacknowledged"] == n)
     };
@@ -250,4 +274,23 @@ fn a_burst_that_overflows_the_receive_buffer_is_delivered_exactly_once() {
         "{:?}",
         never.tx
     );
+}
+
+/// A subscriber that starts after the messages went out (a generator started after the model was
+/// published) gets them from the re-sends, exactly once: the sender publishes three messages at
+/// its first timer and the receiver starts 3 s later, within the default 15.8 s give-up time.
+#[test]
+fn a_receiver_started_late_gets_what_was_published_before_it() {
+    let url = "udpm://239.255.76.67:7769?ttl=0&recv_buf_size=4194304";
+    let o = run_late(
+        url,
+        (None, None),
+        Sender { next: 0, n: 3, size: 1000, per_tick: 3 },
+        12,
+        Some(Duration::from_secs(3)),
+    );
+    eprintln!("receiver 3 s late: {:?}, untracked {}/3 ({:.1} s)", o.tx, o.of("BIG_ONCE").len(), o.seconds);
+    o.assert_exactly_once(3, 1000);
+    assert!(o.tx["resent"] >= 3, "every message needed a re-send: {:?}", o.tx);
+    assert!(o.of("BIG_ONCE").is_empty(), "an untracked message sent before the receiver started arrived");
 }
