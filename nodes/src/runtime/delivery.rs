@@ -47,7 +47,7 @@
 //! ```
 
 use lcmtypes::cdsp::DeliveryAck;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet, HashMap, VecDeque};
 
 /// The channel acknowledgements travel on (the session URL).
@@ -147,7 +147,7 @@ impl DeliveryOptions {
 }
 
 /// Per-channel counts of one node's delivery (what `cdsp lab` sums into `report.json`).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ChannelCounts {
     /// Messages published that had to be acknowledged.
     pub sent: u64,
@@ -246,7 +246,7 @@ impl Sender {
         let p = &mut self.pending[i];
         p.waiting.remove(&ack.node);
         if p.waiting.is_empty() {
-            let p = self.pending.swap_remove(i);
+            let p = self.pending.remove(i);
             self.stats.entry(p.channel).or_default().acknowledged += 1;
         }
     }
@@ -255,7 +255,7 @@ impl Sender {
     pub fn due(&mut self, now: i64) -> Vec<Event> {
         let mut out = Vec::new();
         let mut i = 0;
-        self.pending.sort_by_key(|p| (p.first_us, p.hash));
+        // `pending` stays in order of first publication (removals keep the order).
         while i < self.pending.len() {
             let p = &mut self.pending[i];
             if p.next_us > now {
@@ -433,14 +433,12 @@ pub fn first_copies(
     if !events.iter().any(|e| e.channel == ACK_CHANNEL) {
         return (events, dropped);
     }
-    let mut rx = Receiver::new(&DeliveryOptions::new("log"));
+    let mut opts = DeliveryOptions::new("log");
+    opts.quiet = events.iter().filter(|e| reliable(&e.channel)).map(|e| e.channel.clone()).collect();
+    let mut rx = Receiver::new(&opts);
     let kept = events
         .into_iter()
         .filter(|e| {
-            if !reliable(&e.channel) {
-                return true;
-            }
-            rx.quiet.insert(e.channel.clone());
             let first = rx.receive(e.timestamp, &e.channel, &e.data).deliver;
             if !first {
                 *dropped.entry(e.channel.clone()).or_default() += 1;
@@ -451,6 +449,17 @@ pub fn first_copies(
     (kept, dropped)
 }
 
+impl std::ops::AddAssign for ChannelCounts {
+    fn add_assign(&mut self, c: Self) {
+        self.sent += c.sent;
+        self.resent += c.resent;
+        self.acknowledged += c.acknowledged;
+        self.unacknowledged += c.unacknowledged;
+        self.duplicates += c.duplicates;
+        self.acks_sent += c.acks_sent;
+    }
+}
+
 /// A node's counts, sender's and receiver's merged per channel.
 pub fn merge_counts(
     a: &BTreeMap<String, ChannelCounts>,
@@ -458,13 +467,7 @@ pub fn merge_counts(
 ) -> BTreeMap<String, ChannelCounts> {
     let mut out = a.clone();
     for (ch, c) in b {
-        let o = out.entry(ch.clone()).or_default();
-        o.sent += c.sent;
-        o.resent += c.resent;
-        o.acknowledged += c.acknowledged;
-        o.unacknowledged += c.unacknowledged;
-        o.duplicates += c.duplicates;
-        o.acks_sent += c.acks_sent;
+        *out.entry(ch.clone()).or_default() += *c;
     }
     out
 }

@@ -103,24 +103,7 @@ pub struct DeliveryReport {
     /// Its process id.
     pub pid: u32,
     /// Counts per channel: what it sent and re-sent, what it received twice and acknowledged.
-    pub channels: std::collections::BTreeMap<String, ChannelCountsJson>,
-}
-
-/// [`ChannelCounts`] as stored.
-pub type ChannelCountsJson = std::collections::BTreeMap<String, u64>;
-
-fn counts_json(c: &ChannelCounts) -> ChannelCountsJson {
-    [
-        ("sent", c.sent),
-        ("resent", c.resent),
-        ("acknowledged", c.acknowledged),
-        ("unacknowledged", c.unacknowledged),
-        ("duplicates", c.duplicates),
-        ("acks_sent", c.acks_sent),
-    ]
-    .into_iter()
-    .map(|(k, v)| (k.to_owned(), v))
-    .collect()
+    pub channels: BTreeMap<String, ChannelCounts>,
 }
 
 /// The heartbeat's line for messages re-sent and still unacknowledged ("" when none).
@@ -165,17 +148,16 @@ pub fn run_live_host<N: Node>(
     let mut last_report: Option<(Instant, BTreeMap<String, ChannelCounts>)> = None;
     let mut write_report = |force: bool| {
         let (Some(d), Some(path)) = (&delivery, &opts.delivery_report) else { return };
-        let counts = merge_counts(d.sender().stats(), d.receiver().stats());
-        let recent = last_report.as_ref().is_some_and(|(t, _)| t.elapsed() < Duration::from_secs(1));
-        let same = last_report.as_ref().is_some_and(|(_, c)| *c == counts);
-        if same || (recent && !force) {
+        // Called on every turn of the loop: at most once a second past this point.
+        if !force && last_report.as_ref().is_some_and(|(t, _)| t.elapsed() < Duration::from_secs(1)) {
             return;
         }
-        let r = DeliveryReport {
-            node: node_name.clone(),
-            pid: std::process::id(),
-            channels: counts.iter().map(|(k, c)| (k.clone(), counts_json(c))).collect(),
-        };
+        let counts = merge_counts(d.sender().stats(), d.receiver().stats());
+        if let Some((t, _)) = last_report.as_mut().filter(|(_, c)| *c == counts) {
+            *t = Instant::now();
+            return;
+        }
+        let r = DeliveryReport { node: node_name.clone(), pid: std::process::id(), channels: counts.clone() };
         let text = serde_json::to_vec_pretty(&r).unwrap_or_default();
         if let Err(e) = write_atomic(path, &text, Durability::Volatile) {
             tracing::warn!(node = node_name, "delivery counts not written to {}: {e}", path.display());

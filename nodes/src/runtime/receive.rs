@@ -218,9 +218,9 @@ pub fn spawn_receiver(
 /// gives up.
 pub struct SharedDelivery {
     /// The publishing side.
-    pub sender: Mutex<Sender>,
+    sender: Mutex<Sender>,
     /// The receiving side.
-    pub receiver: Mutex<DeliveryReceiver>,
+    receiver: Mutex<DeliveryReceiver>,
     /// Whether this node publishes a channel that must be acknowledged (then it subscribes to
     /// the acknowledgements).
     pub sends: bool,

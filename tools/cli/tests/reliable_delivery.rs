@@ -15,7 +15,7 @@
 
 mod common;
 
-use nodes::runtime::delivery::{fnv1a, DeliveryOptions};
+use nodes::runtime::delivery::{fnv1a, ChannelCounts, DeliveryOptions};
 use nodes::runtime::live::{run_live_on, DeliveryReport, LiveOptions};
 use nodes::runtime::{Context, Node, Raw, TimerId};
 use nodes::NodeError;
@@ -124,8 +124,8 @@ fn spawn_in<N: Node + Send + 'static>(
 struct Outcome {
     /// Hashes handed to the receiver per channel, in arrival order, and whether all were whole.
     got: Vec<(String, u64, usize)>,
-    tx: std::collections::BTreeMap<String, u64>,
-    rx: std::collections::BTreeMap<String, u64>,
+    tx: ChannelCounts,
+    rx: ChannelCounts,
     /// The sender's errors (a message given up is one).
     tx_errors: u64,
     seconds: f64,
@@ -144,7 +144,7 @@ impl Outcome {
         want.sort();
         assert_eq!(acked, want, "every tracked message exactly once (arrival order {arrival:x?})");
         assert!(self.got.iter().all(|g| g.2 == size), "a message arrived cut");
-        assert_eq!((self.tx["acknowledged"], self.tx["unacknowledged"]), (n as u64, 0), "{:?}", self.tx);
+        assert_eq!((self.tx.acknowledged, self.tx.unacknowledged), (n as u64, 0), "{:?}", self.tx);
     }
 }
 
@@ -197,7 +197,7 @@ fn run_late(
         }
     };
     let settled = |r: &DeliveryReport| {
-        r.channels.get("BIG_ACKED").is_some_and(|c| c["acknowledged"] + c["unacknowledged"] == n)
+        r.channels.get("BIG_ACKED").is_some_and(|c| c.acknowledged + c.unacknowledged == n)
     };
     while !report(&tx_report).is_some_and(|r| settled(&r)) && t0.elapsed() < Duration::from_secs(90) {
         std::thread::sleep(Duration::from_millis(200));
@@ -208,7 +208,7 @@ fn run_late(
     let tx_errors = tx.join().unwrap().errors;
     rx.join().unwrap();
     let got = got.lock().unwrap().clone();
-    let counts = |p: &Path| report(p).and_then(|r| r.channels.get("BIG_ACKED").cloned()).unwrap_or_default();
+    let counts = |p: &Path| report(p).and_then(|r| r.channels.get("BIG_ACKED").copied()).unwrap_or_default();
     Outcome { got, tx: counts(&tx_report), rx: counts(&rx_report), tx_errors, seconds }
 }
 
@@ -227,13 +227,13 @@ fn one_megabyte_messages_over_a_lossy_link_arrive_exactly_once() {
     eprintln!(
         "1 MB messages at 5 % datagram loss: tracked {N}/{N} delivered once, {} re-sent copies, {} \
          duplicates not delivered again; untracked {}/{N} arrived ({:.1} s)",
-        o.tx["resent"],
-        o.rx["duplicates"],
+        o.tx.resent,
+        o.rx.duplicates,
         o.of("BIG_ONCE").len(),
         o.seconds
     );
     o.assert_exactly_once(N, SIZE);
-    assert!(o.tx["resent"] > 0, "no copy was re-sent at 5 % loss: is the loss rule in place? {:?}", o.tx);
+    assert!(o.tx.resent > 0, "no copy was re-sent at 5 % loss: is the loss rule in place? {:?}", o.tx);
     // The same messages sent once: each arrives whole with probability 0.95^16 ≈ 0.44.
     assert!(o.of("BIG_ONCE").len() < N, "all {N} untracked 1 MB messages arrived: the link lost nothing");
 }
@@ -248,7 +248,7 @@ fn a_burst_that_overflows_the_receive_buffer_is_delivered_exactly_once() {
     let o = run(small, (None, None), Sender { next: 0, n: 30, size: 112_000, per_tick: 30 }, 12);
     eprintln!(
         "30 x 112 KB in one burst, 256 KB buffer: tracked 30/30 once, {} re-sent; untracked {}/30 arrived ({:.1} s)",
-        o.tx["resent"],
+        o.tx.resent,
         o.of("BIG_ONCE").len(),
         o.seconds
     );
@@ -259,7 +259,7 @@ fn a_burst_that_overflows_the_receive_buffer_is_delivered_exactly_once() {
     let big = run(url, (None, None), Sender { next: 0, n: 1, size: 4 << 20, per_tick: 1 }, 12);
     eprintln!(
         "4 MB alone, 4 MB buffer: tracked 1/1 once, {} re-sent; untracked {}/1 arrived ({:.1} s)",
-        big.tx["resent"],
+        big.tx.resent,
         big.of("BIG_ONCE").len(),
         big.seconds
     );
@@ -268,12 +268,7 @@ fn a_burst_that_overflows_the_receive_buffer_is_delivered_exactly_once() {
     let never = run(small, (None, None), Sender { next: 0, n: 1, size: 4 << 20, per_tick: 1 }, 3);
     eprintln!("4 MB alone, 256 KB buffer: {:?} after {:.1} s", never.tx, never.seconds);
     assert!(never.of("BIG_ACKED").is_empty(), "a 4 MB message through a 256 KB buffer");
-    assert_eq!(
-        (never.tx["unacknowledged"], never.tx["resent"], never.tx_errors),
-        (1, 2, 1),
-        "{:?}",
-        never.tx
-    );
+    assert_eq!((never.tx.unacknowledged, never.tx.resent, never.tx_errors), (1, 2, 1), "{:?}", never.tx);
 }
 
 /// A subscriber that starts after the messages went out (a generator started after the model was
@@ -291,6 +286,6 @@ fn a_receiver_started_late_gets_what_was_published_before_it() {
     );
     eprintln!("receiver 3 s late: {:?}, untracked {}/3 ({:.1} s)", o.tx, o.of("BIG_ONCE").len(), o.seconds);
     o.assert_exactly_once(3, 1000);
-    assert!(o.tx["resent"] >= 3, "every message needed a re-send: {:?}", o.tx);
+    assert!(o.tx.resent >= 3, "every message needed a re-send: {:?}", o.tx);
     assert!(o.of("BIG_ONCE").is_empty(), "an untracked message sent before the receiver started arrived");
 }

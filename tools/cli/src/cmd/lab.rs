@@ -567,8 +567,7 @@ fn delivery_counts(dir: &Path) -> anyhow::Result<DeliveryCounts> {
         let r: nodes::runtime::live::DeliveryReport =
             serde_json::from_str(&text).with_context(|| format!("{}: not a delivery report", f.display()))?;
         for (ch, c) in r.channels {
-            for (key, map) in [("resent", &mut out.resent), ("unacknowledged", &mut out.unacknowledged)] {
-                let n = c.get(key).copied().unwrap_or(0);
+            for (n, map) in [(c.resent, &mut out.resent), (c.unacknowledged, &mut out.unacknowledged)] {
                 if n > 0 {
                     *map.entry(ch.clone()).or_default() += n;
                 }
